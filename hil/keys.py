@@ -1,0 +1,4 @@
+"""Config keys of the HIL harness (scenario sections)."""
+from host.config import Key
+
+KEYS: list[Key] = []

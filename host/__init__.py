@@ -1,0 +1,1 @@
+"""Host: detections -> plans -> tables -> PLC."""

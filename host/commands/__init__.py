@@ -1,0 +1,1 @@
+"""One module per `flexsort` subcommand; each exposes `register(subparsers)`."""

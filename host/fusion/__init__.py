@@ -1,0 +1,1 @@
+"""Multi-information fusion: NIR detections + depth frames -> fused detections."""
