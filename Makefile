@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/flexsort run-demo
+	$(BIN)/flexsort plan --summary config/samples/detections.jsonl
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
