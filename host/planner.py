@@ -127,12 +127,12 @@ class Planner:
                 d = np.broadcast_to(np.asarray(force_ports, dtype=np.int64), d.shape).copy()
             force = d * model.port_force
             t = model.blow_time_for(h, m, force, target)
-            t = np.where(np.isnan(t), nz.max_blow_s, t)  # no blow time reaches it: blow longest
             if force_blow_s is not None:
                 t = np.broadcast_to(np.asarray(force_blow_s, dtype=float), d.shape)
                 saturated = np.zeros(d.shape, dtype=bool)
             else:
-                saturated = (t < nz.min_blow_s) | (t > nz.max_blow_s)
+                saturated = np.isnan(t) | (t < nz.min_blow_s) | (t > nz.max_blow_s)
+                t = np.where(np.isnan(t), nz.max_blow_s, t)  # no blow time reaches it: blow longest
             t = np.clip(t, nz.min_blow_s, nz.max_blow_s)
             predicted = model.xr(h, m, force, t)
         i = np.rint(aspect / (aspect + 1.0) * d).astype(np.int64)
