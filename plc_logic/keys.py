@@ -1,7 +1,45 @@
-"""Config keys of the PLC side ([plc])."""
-from host.config import Key, positive
+"""Config keys of the PLC side ([plc]): the data block's sizes, the function block's parameters,
+and how the host talks to the PLC."""
+from __future__ import annotations
+
+from host.config import Config, ConfigError, Key, positive, validator
+
+
+def _between(lo: int, hi: int):
+    def check(v: int) -> str | None:
+        return None if lo <= v <= hi else f"must be within [{lo}, {hi}]"
+
+    return check
+
 
 KEYS: list[Key] = [
     Key("plc", "scan_s", float, 0.001, "PLC scan time of the function block (s)", positive),
     Key("plc", "watchdog_s", float, 0.5, "all valves off when the host heartbeat has not changed for this long (s)", positive),
+    Key("plc", "ring_capacity", int, 128, "plan ring entries in the data block (host writes, PLC takes)", _between(1, 1024)),
+    Key("plc", "fire_log_capacity", int, 256, "fire-log records in the data block (a ring the PLC overwrites)", _between(1, 1024)),
+    Key("plc", "pending_capacity", int, 128, "pending-table slots of the function block (taken entries waiting or blowing)", _between(1, 1024)),
+    Key("plc", "late_tolerance_s", float, 0.002, "an entry reached later than this after its pulse is skipped as late, never fired (s of belt travel; the PLC compares ceil(s·belt.speed_mps·encoder.pulses_per_m) pulses)", positive),
+    Key("plc", "max_duration_s", float, 0.1, "the function block clamps every blow to this duration (s)", positive),
+    Key("plc", "db_number", int, 100, "S7 data-block number, when the s7:// URL has no db=", _between(1, 65535)),
+    Key("plc", "heartbeat_s", float, 0.1, "host heartbeat period: the host bumps host_heartbeat at least this often (s)", positive),
+    Key("plc", "ring_full_timeout_s", float, 2.0, "a download waits this long on a full plan ring, then fails with an error (s)", positive),
+    Key("plc", "reconnect_timeout_s", float, 5.0, "the host retries a lost PLC connection this long before it gives up (s)", positive),
+    Key("plc", "timeout_s", float, 1.0, "timeout of one protocol request (s)", positive),
+    Key("plc", "poll_s", float, 0.01, "fire-log polling period of `plc download --wait` and `serve` (s)", positive),
 ]
+
+
+@validator
+def check_plc(cfg: Config) -> None:
+    """Cross-key checks of [plc]."""
+    p = cfg.plc
+    if p.heartbeat_s * 2 > p.watchdog_s:
+        raise ConfigError(f"plc.heartbeat_s: must be at most half of plc.watchdog_s ({p.watchdog_s} s) "
+                          f"(got {p.heartbeat_s})")
+    if p.scan_s * 2 > p.watchdog_s:
+        raise ConfigError(f"plc.scan_s: must be at most half of plc.watchdog_s ({p.watchdog_s} s) (got {p.scan_s})")
+    if p.max_duration_s * 1e6 >= 2 ** 31:
+        raise ConfigError(f"plc.max_duration_s: must be below 2147 s (got {p.max_duration_s})")
+    from plc_logic.layout import Layout  # late: the layout module imports the config
+
+    Layout.from_config(cfg)  # raises ConfigError when the data block would not fit

@@ -1,0 +1,298 @@
+"""Executable reference of the PLC function block "FS_Sorter" (the generated SCL/ST), scan by scan.
+
+Usage (the HIL harness, the soft PLC, tests)::
+
+    layout = Layout.from_config(cfg)
+    fb = FunctionBlock(layout, cfg)            # or FunctionBlock(layout, FBParams(...))
+    image = Codec(layout).new_image()          # the data block (bytearray), shared with a server
+    events = fb.scan(image, now_us, encoder)   # one call = one PLC scan
+    for ev in events:                          # valve changes of this scan, per lane
+        ev.lane, ev.on, ev.off, ev.mask        # ports opened, ports closed, the lane's new outputs
+    t = fb.next_event_us(pulses_per_s)         # earliest time a scan would change anything
+
+`now_us` is the PLC's microsecond clock (an int; only its low 32 bits reach the image; it must
+not run backwards), `encoder` the belt count (any int, used as signed 32-bit with wrap-around).
+A scan reads only the host-owned bytes of `image` (write_index, host_heartbeat, the plan ring)
+and writes only PLC-owned bytes.
+
+One scan, in this order (the same in SCL and ST):
+ 1. watchdog: a changed host_heartbeat re-arms it; unchanged for `watchdog_us` trips it: every
+    blowing entry is cut (logged `watchdog`), outputs drop, `watchdog_trips` counts; while
+    tripped nothing opens. Until the first change after start it is tripped.
+ 2. close: every blowing entry whose duration has elapsed (now - on_us >= duration) closes.
+ 3. take: entries read_index..write_index-1 move into the lowest free pending slots; an entry
+    whose seq is not its ring index, whose lane is out of range, or with no port or zero
+    duration is rejected (logged `invalid`); a duration above `max_duration_us` is clamped. If
+    the pending table is full the rest wait in the ring (`overflow` counts the scan). If
+    write_index - read_index exceeds the capacity nothing is taken (status `ring_error`).
+ 4. fire: every pending entry with fire_pulse - encoder <= 0 (signed 32-bit) is due: more than
+    `late_tolerance_pulses` past is skipped (`late`), while tripped skipped (`watchdog`),
+    else its ports open (`executed`). Entries due in one scan are handled in slot order.
+ 5. outputs: lane k's valve word = OR of the masks blowing on lane k (overlapping blows on a
+    lane each close on their own time); the header (indices, counters, status) is written.
+Every entry ends as exactly one fire-log record (when it closes, or when it is skipped).
+
+Cost: a scan with nothing due, nothing to close and nothing new in the ring does two struct
+calls. `next_event_us` lets a discrete-event simulation skip idle scans: with the encoder
+advancing at `pulses_per_s` and no new host write, no scan before that time changes anything
+but the PLC heartbeat, clock and encoder fields. A host write (ring entries or heartbeat) wants
+a scan at the first scan time after it.
+"""
+from __future__ import annotations
+
+import heapq
+import math
+from typing import NamedTuple
+
+from host.config import Config
+from plc_logic.codec import Codec, FireRecord, wrap_i32
+from plc_logic.layout import FLAG, STATUS_BIT, Layout
+
+M32 = 0xFFFFFFFF
+NOT_FIRED = FLAG["not_fired"]
+FREE, PENDING, BLOWING = 0, 1, 2
+
+
+class FBParams(NamedTuple):
+    """Run-time inputs of the FB (the SCL/ST VAR_INPUT defaults come from the same config)."""
+
+    max_duration_us: int
+    late_tolerance_pulses: int
+    watchdog_us: int
+    scan_us: int
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> "FBParams":
+        p = cfg.plc
+        pulses_per_s = cfg.belt.speed_mps * cfg.encoder.pulses_per_m
+        return cls(max_duration_us=round(p.max_duration_s * 1e6),
+                   late_tolerance_pulses=math.ceil(p.late_tolerance_s * pulses_per_s - 1e-9),
+                   watchdog_us=round(p.watchdog_s * 1e6),
+                   scan_us=max(1, round(p.scan_s * 1e6)))
+
+
+class ValveEvent(NamedTuple):
+    """A lane's valve outputs changed in a scan: `on` ports opened, `off` closed, `mask` now."""
+
+    lane: int
+    on: int
+    off: int
+    mask: int
+
+
+class FunctionBlock:
+    """The reference FB over one layout's byte image; see the module docstring."""
+
+    def __init__(self, layout: Layout, params: FBParams | Config):
+        self.layout = layout
+        self.codec = Codec(layout)
+        self.params = params if isinstance(params, FBParams) else FBParams.from_config(params)
+        n = layout.pending_capacity
+        self._seq = [0] * n
+        self._lane = [0] * n
+        self._fire = [0] * n
+        self._mask = [0] * n
+        self._dur = [0] * n
+        self._flags = [0] * n
+        self._on_pulse = [0] * n
+        self._on_us = [0] * n
+        self._state = [FREE] * n
+        self._free = list(range(n))  # a heap: the lowest free slot first
+        self._pending: list[tuple[int, int]] = []  # heap (fire pulse unwrapped, slot)
+        self._active: list[tuple[int, int]] = []  # heap (close time unwrapped, slot)
+        self._lane_active: list[set[int]] = [set() for _ in range(layout.lanes)]
+        self.outputs = [0] * layout.lanes
+        self.started = False
+        self.tripped = True
+        self._last_hb = 0
+        self._hb_u = 0
+        self._now_u = self._enc_u = 0
+        self._now = self._enc = 0
+        self._write_index = 0
+        c = self.codec
+        self.read_index = self.fire_index = self.plc_heartbeat = 0
+        self.executed = self.late = self.overflow = self.clamped = self.rejected = self.watchdog_trips = 0
+        self._host = (c.host_offset, c.host_block)
+        assert c.host_block_names == ["write_index", "host_heartbeat"]
+        assert c.plc_state_names[:4] == ["read_index", "status", "pending", "active"]
+        self._status = 0
+
+    # --- introspection ----------------------------------------------------------------------
+    @property
+    def pending_count(self) -> int:
+        """Pending-table slots in use (waiting or blowing)."""
+        return self.layout.pending_capacity - len(self._free)
+
+    @property
+    def active_count(self) -> int:
+        return len(self._active)
+
+    def next_event_us(self, pulses_per_s: float) -> int | None:
+        """The earliest clock value (same base as `now_us`) at which a scan would open, close,
+        skip, take or trip something, assuming the encoder advances at `pulses_per_s` from the
+        last scan and the host writes nothing; None when nothing is scheduled."""
+        if not self.started:
+            return None
+        waiting = (self._write_index - self.read_index) & M32
+        if 0 < waiting <= self.layout.ring_capacity and self._free:
+            return self._now_u
+        t = []
+        if self._active:
+            t.append(self._active[0][0])
+        if not self.tripped:
+            t.append(self._hb_u + self.params.watchdog_us)
+        if self._pending and pulses_per_s > 0:
+            ahead = self._pending[0][0] - self._enc_u
+            t.append(self._now_u + max(0, math.ceil(ahead * 1e6 / pulses_per_s)))
+        return min(t) if t else None
+
+    # --- the scan -----------------------------------------------------------------------------
+    def scan(self, image: bytearray, now_us: int, encoder: int) -> list[ValveEvent]:
+        """One PLC scan at clock `now_us` (µs) with the belt at `encoder`; the valve changes."""
+        now = now_us & M32
+        enc = wrap_i32(encoder)
+        if not self.started:
+            self._start(image, now, enc)
+        else:
+            self._now_u += (now - self._now) & M32
+            self._enc_u += wrap_i32(enc - self._enc)
+        self._now, self._enc = now, enc
+        self.plc_heartbeat += 1
+        off, block = self._host
+        wi, hb = block.unpack_from(image, off)
+        self._write_index = wi
+        touched: set[int] = set()
+        status = 0
+        # 1. watchdog
+        if hb != self._last_hb:
+            self._last_hb, self._hb_u, self.tripped = hb, self._now_u, False
+        elif not self.tripped and self._now_u >= self._hb_u + self.params.watchdog_us:
+            self.tripped = True
+            self.watchdog_trips += 1
+            cut = sorted(slot for _, slot in self._active)
+            self._active.clear()
+            for slot in cut:
+                self._close(image, slot, FLAG["watchdog"], touched)
+        # 2. close
+        if self._active and self._active[0][0] <= self._now_u:
+            due = []
+            while self._active and self._active[0][0] <= self._now_u:
+                due.append(heapq.heappop(self._active)[1])
+            for slot in sorted(due):
+                self._close(image, slot, 0, touched)
+        # 3. take
+        if wi != self.read_index:
+            waiting = (wi - self.read_index) & M32
+            if waiting > self.layout.ring_capacity:
+                status |= STATUS_BIT["ring_error"]
+            else:
+                status |= self._take(image, waiting)
+        # 4. fire
+        if self._pending and self._pending[0][0] <= self._enc_u:
+            due = []
+            while self._pending and self._pending[0][0] <= self._enc_u:
+                due.append(heapq.heappop(self._pending))
+            for fire_u, slot in sorted(due, key=lambda d: d[1]):
+                self._fire_phase(image, slot, self._enc_u - fire_u, touched)
+        # 5. outputs and header
+        events = self._outputs(image, touched) if touched else []
+        self._status = status | STATUS_BIT["running"] | (STATUS_BIT["tripped"] if self.tripped else 0)
+        self._write_header(image)
+        return events
+
+    def _start(self, image: bytearray, now: int, enc: int) -> None:
+        self.codec.write_identity(image)
+        c = self.codec
+        self.read_index = c.get(image, "read_index")
+        self.fire_index = c.get(image, "fire_index")
+        self._last_hb = c.get(image, "host_heartbeat")
+        self._now_u, self._enc_u = now, enc
+        self._hb_u = now
+        self.tripped = True
+        self.started = True
+
+    def _take(self, image: bytearray, waiting: int) -> int:
+        c, lay, p = self.codec, self.layout, self.params
+        for _ in range(waiting):
+            if not self._free:
+                self.overflow += 1
+                return STATUS_BIT["pending_full"]
+            ri = self.read_index
+            seq, lane, pulse, mask, dur = c.decode_entry(image, lay.ring_offset(ri))
+            self.read_index = (ri + 1) & M32
+            if seq != ri or lane >= lay.lanes or mask == 0 or dur == 0:
+                self.rejected += 1
+                self._log(image, FireRecord(seq, lane, FLAG["invalid"] | NOT_FIRED, mask, pulse,
+                                            self._enc, self._enc, 0))
+                continue
+            flags = 0
+            if dur > p.max_duration_us:
+                dur, flags = p.max_duration_us, FLAG["clamped"]
+                self.clamped += 1
+            slot = heapq.heappop(self._free)
+            self._state[slot] = PENDING
+            self._seq[slot], self._lane[slot], self._fire[slot] = seq, lane, pulse
+            self._mask[slot], self._dur[slot], self._flags[slot] = mask, dur, flags
+            heapq.heappush(self._pending, (self._enc_u + wrap_i32(pulse - self._enc), slot))
+        return 0
+
+    def _fire_phase(self, image: bytearray, slot: int, lateness: int, touched: set[int]) -> None:
+        if lateness > self.params.late_tolerance_pulses:
+            self.late += 1
+            self._skip(image, slot, FLAG["late"])
+        elif self.tripped:
+            self._skip(image, slot, FLAG["watchdog"])
+        else:
+            self.executed += 1
+            self._state[slot] = BLOWING
+            self._on_pulse[slot], self._on_us[slot] = self._enc, self._now
+            heapq.heappush(self._active, (self._now_u + self._dur[slot], slot))
+            lane = self._lane[slot]
+            self._lane_active[lane].add(slot)
+            touched.add(lane)
+
+    def _skip(self, image: bytearray, slot: int, flag: int) -> None:
+        self._log(image, FireRecord(self._seq[slot], self._lane[slot], self._flags[slot] | flag | NOT_FIRED,
+                                    self._mask[slot], self._fire[slot], self._enc, self._enc, 0))
+        self._release(slot)
+
+    def _close(self, image: bytearray, slot: int, flag: int, touched: set[int]) -> None:
+        lane = self._lane[slot]
+        self._lane_active[lane].discard(slot)
+        touched.add(lane)
+        self._log(image, FireRecord(self._seq[slot], lane, self._flags[slot] | flag, self._mask[slot],
+                                    self._fire[slot], self._on_pulse[slot], self._enc,
+                                    (self._now - self._on_us[slot]) & M32))
+        self._release(slot)
+
+    def _release(self, slot: int) -> None:
+        self._state[slot] = FREE
+        heapq.heappush(self._free, slot)
+
+    def _log(self, image: bytearray, record: FireRecord) -> None:
+        self.codec.write_record(image, self.fire_index, record)
+        self.fire_index = (self.fire_index + 1) & M32
+
+    def _outputs(self, image: bytearray, touched: set[int]) -> list[ValveEvent]:
+        events = []
+        for lane in sorted(touched):
+            mask = 0
+            for slot in self._lane_active[lane]:
+                mask |= self._mask[slot]
+            old = self.outputs[lane]
+            if mask != old:
+                self.outputs[lane] = mask
+                events.append(ValveEvent(lane, mask & ~old, old & ~mask, mask))
+        if events:
+            self.codec.set_valves(image, self.outputs)
+        return events
+
+    def _write_header(self, image: bytearray) -> None:
+        p = self.params
+        self.codec.plc_state.pack_into(
+            image, self.codec.plc_state_offset,
+            self.read_index, self._status, self.pending_count, len(self._active),
+            self.plc_heartbeat & M32, self._enc, self._now, self.fire_index,
+            self.executed & M32, self.late & M32, self.overflow & M32, self.clamped & M32,
+            self.rejected & M32, self.watchdog_trips & M32,
+            p.max_duration_us, p.late_tolerance_pulses, p.watchdog_us)
