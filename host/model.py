@@ -151,8 +151,11 @@ def _positive_root(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
 def optimum_angle_deg(v0: float, nozzle_x_m: float, nozzle_y_m: float) -> float:
     """Eqs. (1)-(3): the angle (above horizontal) of the shortest line from a nozzle at
     (x1 downstream of the discharge edge, y1 below the belt top) to the free-flight parabola
-    y = g·x²/(2·v0²)."""
+    y = g·x²/(2·v0²). ValueError unless the nozzle lies below that trajectory (x1 > 0)."""
     x1, y1 = nozzle_x_m, nozzle_y_m
+    if not (x1 > 0 and y1 > G * x1 * x1 / (2.0 * v0 * v0)):
+        raise ValueError(f"the nozzle at x = {x1} m, y = {y1} m is not below the free-flight "
+                         f"trajectory at v0 = {v0} m/s: no blow angle within (0, 90) deg")
     # d/dt |(v0 t − x1, g t²/2 − y1)|² = 0  →  (g²/2) t³ + (v0² − g y1) t − v0 x1 = 0
     roots = np.roots([G * G / 2.0, 0.0, v0 * v0 - G * y1, -v0 * x1])
     ts = [r.real for r in roots if abs(r.imag) < 1e-9 and r.real > 0]
