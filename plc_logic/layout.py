@@ -145,7 +145,7 @@ PLAN_ENTRY = Struct.of("PlanEntry", [
     ("seq", "UDINT", "sequence number = the ring index the host wrote the entry at"),
     ("fire_pulse", "DINT", "encoder count at which the ports open (signed 32-bit, wraps)"),
     ("port_mask", "DWORD", "ports to open: bit k = port k of the lane's nozzle grid"),
-    ("duration_us", "UDINT", "how long the ports stay open (µs); clamped by the PLC"),
+    ("duration_us", "UDINT", "how long the ports stay open (us); clamped by the PLC"),
     ("lane", "UINT", "lane 0..lanes-1"),
     ("reserved", "WORD", "0"),
 ])
@@ -159,7 +159,7 @@ FIRE_RECORD = Struct.of("FireRecord", [
     ("fire_pulse", "DINT", "planned encoder count"),
     ("on_pulse", "DINT", "encoder count at the scan that opened the ports (or decided to skip)"),
     ("off_pulse", "DINT", "encoder count at the scan that closed the ports (= on_pulse when skipped)"),
-    ("duration_us", "UDINT", "actual open time (µs), 0 when not fired"),
+    ("duration_us", "UDINT", "actual open time (us), 0 when not fired"),
 ])
 
 # Function-block instance data (not in the data block): one pending-table slot.
@@ -169,17 +169,17 @@ SLOT = Struct.of("Slot", [
     ("seq", "UDINT", "seq"),
     ("fire_pulse", "DINT", "planned encoder count"),
     ("port_mask", "DWORD", "ports"),
-    ("duration_us", "UDINT", "duration after the clamp (µs)"),
+    ("duration_us", "UDINT", "duration after the clamp (us)"),
     ("flags", "WORD", "flags so far (clamped)"),
     ("on_pulse", "DINT", "encoder count when opened"),
-    ("on_us", "UDINT", "PLC clock when opened (µs)"),
+    ("on_us", "UDINT", "PLC clock when opened (us)"),
 ])
 
 
 def _header_specs(lanes: int, ring: int, log: int, pending: int, layout_hash: int) -> list[tuple]:
     return [
         ("magic", "DWORD", "identity: 16#46534F52 ('FSOR')", PLC, MAGIC),
-        ("version", "UINT", "identity: layout version", PLC, VERSION),
+        ("layout_version", "UINT", "identity: layout version", PLC, VERSION),
         ("lanes", "UINT", "identity: number of lanes (valve output words)", PLC, lanes),
         ("layout_hash", "DWORD", "identity: CRC-32 of this layout (without this value)", PLC, layout_hash),
         ("ring_capacity", "UINT", "identity: plan ring entries", PLC, ring),
@@ -201,9 +201,9 @@ def _header_specs(lanes: int, ring: int, log: int, pending: int, layout_hash: in
         ("clamped", "UDINT", "entries whose duration was clamped", PLC),
         ("rejected", "UDINT", "entries rejected as invalid", PLC),
         ("watchdog_trips", "UDINT", "times the watchdog closed the valves", PLC),
-        ("max_duration_us", "UDINT", "parameter echo: duration clamp (µs)", PLC),
+        ("max_duration_us", "UDINT", "parameter echo: duration clamp (us)", PLC),
         ("late_tolerance_pulses", "UDINT", "parameter echo: late tolerance (pulses)", PLC),
-        ("watchdog_us", "UDINT", "parameter echo: watchdog time (µs)", PLC),
+        ("watchdog_us", "UDINT", "parameter echo: watchdog time (us)", PLC),
     ]
 
 
