@@ -111,6 +111,9 @@ class LinePlanner:
             except ValueError as e:
                 out.append(error_line(self.line_no, f"not valid JSON: {e}"))
                 continue
+            except RecursionError:
+                out.append(error_line(self.line_no, "not valid JSON: nested too deeply"))
+                continue
             if not isinstance(obj, dict):
                 out.append(error_line(self.line_no, "not a JSON object"))
                 continue
