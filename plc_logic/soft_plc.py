@@ -25,6 +25,8 @@ from plc_logic.codec import Codec, FireRecord
 from plc_logic.function_block import FunctionBlock, ValveEvent
 from plc_logic.layout import PLC, Layout
 
+MAX_LAG_S = 0.1  # scans later than this behind real time are dropped
+
 
 class SoftPlc:
     def __init__(self, layout: Layout, cfg: Config, url: PlcUrl, *, encoder_start: int = 0,
@@ -178,7 +180,10 @@ class SoftPlc:
                 self.on_valves(t, ev)
 
     def run(self, duration_s: float | None = None) -> None:
-        """Scan every plc.scan_s in real time until `stop()` (or `duration_s`)."""
+        """Scan every plc.scan_s in real time until `stop()` (or `duration_s`). Scan k runs at
+        (or, when the process was held up, soon after) t = k·scan_s with the clock and encoder
+        of t, so the function block sees an exact scan grid; only when it falls more than
+        `MAX_LAG_S` behind are scans dropped (counted in `overruns`)."""
         self.t0 = time.monotonic() if self.scans == 0 else self.t0
         k = 0
         start = time.monotonic() - self.t0
@@ -189,7 +194,7 @@ class SoftPlc:
             delay = self.t0 + t - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            elif delay < -5 * self.scan_s:  # fell behind: drop the missed scans
+            elif delay < -MAX_LAG_S:  # far behind: drop the missed scans
                 self.overruns += 1
                 k += int(-delay / self.scan_s)
                 t = start + k * self.scan_s
@@ -201,6 +206,10 @@ class SoftPlc:
         t.start()
         self._threads.append(t)
         return t
+
+    def request_stop(self) -> None:
+        """Ask `run` to return after the current scan (safe from a signal handler)."""
+        self._stop.set()
 
     def stop(self) -> None:
         self._stop.set()

@@ -1,0 +1,292 @@
+"""`flexsort plc layout|export|download|emulate`: the PLC interface from the host's side."""
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import IO, Any, Callable, Iterator
+
+from host.cli import UsageError, add_config_args, config_from_args
+from host.config import Config
+from host.download import BadPlan, Downloader, DownloadError, entry_fields, record_json
+from host.transport import TransportError, UrlError, open_transport, parse_url
+from plc_logic.layout import Layout
+
+URLS = ("s7://HOST[:PORT]?rack=0&slot=1&db=N, modbus+tcp://HOST[:PORT]?unit=1&base=0, "
+        "modbus+rtu://DEVICE?baud=115200&unit=1&base=0")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("plc", help="the PLC: data-block layout, PLC sources, download plans, soft PLC",
+                       description="The PLC interface: one data-block layout, the SCL/ST sources made from it, "
+                                   "plans downloaded into it, and a soft PLC that runs the function block.")
+    psub = p.add_subparsers(dest="plc_command", metavar="ACTION", required=True)
+
+    lay = psub.add_parser("layout", help="print the data-block layout",
+                          description="Print the data-block layout: every field's name, byte offset, S7 type and "
+                                      "owner (host/plc), the plan ring and the fire log.",
+                          epilog="example: flexsort plc layout --json > layout.json")
+    add_config_args(lay)
+    lay.add_argument("--json", action="store_true", help="machine-readable JSON (default: a table)")
+    lay.set_defaults(func=_layout)
+
+    exp = psub.add_parser("export", help="write the PLC sources (SCL for S7, ST for CODESYS/TwinCAT)",
+                          description="Write the PLC sources made from the layout of this configuration: "
+                                      "flexsort.scl (TIA Portal external source) and/or flexsort.st (IEC 61131-3).",
+                          epilog="example: flexsort plc export --lang scl --out plc_src/")
+    add_config_args(exp)
+    exp.add_argument("--lang", choices=("scl", "st", "all"), default="all", help="which source (default: all)")
+    exp.add_argument("--out", required=True, metavar="DIR", help="output folder (created when missing)")
+    exp.set_defaults(func=_export)
+
+    dl = psub.add_parser("download", help="download plans (flexsort plan lines) into the PLC",
+                         description="Read plan lines (the output of `flexsort plan`), check the PLC's identity, "
+                                     "write the entries into the plan ring and publish them. Coal and error "
+                                     "lines are skipped with a note on stderr. Exits 0 once everything is "
+                                     "published; the PLC's watchdog closes the valves when this command's "
+                                     "heartbeat stops, so use --wait for plans due later than plc.watchdog_s.",
+                         epilog=f"URLs: {URLS}. example: flexsort plan dets.jsonl | "
+                                "flexsort plc download --plc s7://192.168.0.10?db=100 --wait -")
+    add_config_args(dl)
+    dl.add_argument("--plc", required=True, metavar="URL", help="the PLC")
+    dl.add_argument("input", nargs="?", default="-", metavar="FILE|-", help="plan lines (default: stdin)")
+    dl.add_argument("--wait", action="store_true",
+                    help="keep the heartbeat, wait for the fire log and print each entry's outcome (JSON lines)")
+    dl.add_argument("--wait-timeout", type=float, default=60.0, metavar="S",
+                    help="with --wait: give up after S seconds (default 60)")
+    dl.set_defaults(func=_download)
+
+    em = psub.add_parser("emulate", help="run a soft PLC: protocol server + function block + encoder",
+                         description="A soft PLC: a protocol server holds the data block, the reference function "
+                                     "block scans it every plc.scan_s, the encoder advances at belt.speed_mps. "
+                                     "Prints `listening on URL` on stderr, then each fire-log record as a JSON "
+                                     "line on stdout. Port 0 picks a free port.",
+                         epilog=f"URLs: {URLS}. example: flexsort plc emulate --listen s7://127.0.0.1:1102?db=100")
+    add_config_args(em)
+    em.add_argument("--listen", required=True, metavar="URL", help="where to serve the data block")
+    em.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    em.add_argument("--encoder-start", type=int, default=0, metavar="N", help="encoder count at start (default 0)")
+    em.add_argument("--valves", action="store_true", help="also print every valve change as a JSON line")
+    em.set_defaults(func=_emulate)
+
+
+def note(command: str) -> Callable[[str], None]:
+    def emit(msg: str) -> None:
+        print(f"flexsort: plc {command}: {msg}", file=sys.stderr, flush=True)
+
+    return emit
+
+
+def _url(text: str, cfg: Config):
+    try:
+        return parse_url(text, cfg.plc.db_number)
+    except UrlError as e:
+        raise UsageError(f"plc: {e}") from None
+
+
+# --- layout / export --------------------------------------------------------------------------
+def _layout(args: argparse.Namespace) -> int:
+    layout = Layout.from_config(config_from_args(args))
+    doc = layout.to_json()
+    if args.json:
+        print(json.dumps(doc, indent=2))
+        return 0
+    print(f"flexsort data block: {doc['size']} bytes, big-endian, S7 standard access, "
+          f"layout version {doc['version']}, hash 16#{doc['layout_hash']:08X}")
+    print(f"{'offset':>6}  {'type':<6} {'owner':<5} name")
+    for f in doc["fields"]:
+        value = "" if "value" not in f else f"  = {f['value']:#x}" if f["type"] == "DWORD" else f"  = {f['value']}"
+        print(f"{f['offset']:>6}  {f['type']:<6} {f['owner']:<5} {f['name']}{value}")
+    v = doc["valves"]
+    print(f"{v['offset']:>6}  DWORD  plc   valves[0..{v['count'] - 1}]")
+    for name in ("plan_ring", "fire_log"):
+        r = doc[name]
+        fields = ", ".join(f"{f['name']}@{f['offset']}:{f['type']}" for f in r["fields"])
+        print(f"{r['offset']:>6}  {r['owner']:<12} {name}[0..{r['capacity'] - 1}], stride {r['stride']}: {fields}")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from plc_logic.function_block import FBParams
+    from plc_logic.generate import write
+
+    cfg = config_from_args(args)
+    langs = ("scl", "st") if args.lang == "all" else (args.lang,)
+    try:
+        paths = write(Path(args.out), Layout.from_config(cfg), FBParams.from_config(cfg), langs)
+    except OSError as e:
+        raise UsageError(f"plc export: cannot write to {args.out}: {e.strerror or e}") from None
+    for path in paths:
+        print(path)
+    return 0
+
+
+# --- download ---------------------------------------------------------------------------------
+def _open(path: str) -> IO[bytes]:
+    if path == "-":
+        return sys.stdin.buffer
+    try:
+        return open(path, "rb")
+    except OSError as e:
+        raise UsageError(f"plc download: cannot open {path}: {e.strerror}") from None
+
+
+def background_lines(stream: IO[bytes]) -> "queue.Queue[list[bytes] | None]":
+    """Batches of input lines read by a thread (None at the end), so the caller can keep its
+    heartbeat going while the input is quiet."""
+    from host.plan_stream import read_batches
+
+    q: queue.Queue[list[bytes] | None] = queue.Queue()
+
+    def pump() -> None:
+        try:
+            for batch in read_batches(stream):
+                q.put(batch)
+        finally:
+            q.put(None)
+
+    threading.Thread(target=pump, name="input", daemon=True).start()
+    return q
+
+
+def batches_with_ticks(q: "queue.Queue[list[bytes] | None]", tick: Callable[[], None],
+                       period_s: float) -> Iterator[list[bytes]]:
+    while True:
+        try:
+            batch = q.get(timeout=period_s)
+        except queue.Empty:
+            tick()
+            continue
+        if batch is None:
+            return
+        yield batch
+
+
+class PlanLines:
+    """Plan lines → (lane, fire_pulse, port_mask, duration_us, id); notes for what is skipped."""
+
+    def __init__(self, lanes: int, note: Callable[[str], None]):
+        self.lanes, self.note = lanes, note
+        self.line_no = 0
+        self.coal = self.errors = self.bad = 0
+
+    def parse(self, lines: list[bytes]) -> list[tuple[int, int, int, int, Any]]:
+        out = []
+        for raw in lines:
+            self.line_no += 1
+            if not raw.strip():
+                continue
+            try:
+                rec = json.loads(raw)
+                if not isinstance(rec, dict):
+                    raise BadPlan("not a JSON object")
+            except ValueError as e:
+                self.bad += 1
+                self.note(f"line {self.line_no}: skipped: {e}")
+                continue
+            if "error" in rec:
+                self.errors += 1
+                self.note(f"line {self.line_no}: skipped an error line (id {rec.get('id')!r}): {rec['error']}")
+                continue
+            if rec.get("class") == "coal":
+                self.coal += 1
+                continue
+            try:
+                out.append(entry_fields(rec, self.lanes) + (rec.get("id"),))
+            except BadPlan as e:
+                self.bad += 1
+                self.note(f"line {self.line_no}: skipped (id {rec.get('id')!r}): {e}")
+        return out
+
+    def summary(self) -> str:
+        return f"skipped {self.coal} coal, {self.errors} error and {self.bad} bad lines"
+
+
+def _download(args: argparse.Namespace) -> int:
+    cfg = config_from_args(args)
+    layout = Layout.from_config(cfg)
+    url = _url(args.plc, cfg)
+    say = note("download")
+    stream = _open(args.input)
+    parser = PlanLines(layout.lanes, say)
+    out = sys.stdout
+    dl = Downloader(open_transport(url, cfg.plc.db_number, cfg.plc.timeout_s), layout, cfg, note=say)
+
+    def emit(rec, ident) -> None:
+        out.write(json.dumps(record_json(rec, ident)) + "\n")
+        out.flush()
+
+    published, first = 0, None
+    try:
+        dl.connect()
+        for batch in batches_with_ticks(background_lines(stream), dl.tick, cfg.plc.heartbeat_s):
+            plans = parser.parse(batch)
+            if not plans:
+                continue
+            seqs = dl.run_batch(plans)
+            first = seqs[0] if first is None else first
+            published += len(seqs)
+            if args.wait:
+                for rec, ident in dl.poll():
+                    emit(rec, ident)
+        say(f"published {published} plans" + (f" (seq {first}..{dl.write_index - 1})" if published else "")
+            + f" to {url}; {parser.summary()}")
+        if args.wait:
+            dl.wait_logged(args.wait_timeout, emit)
+    except (DownloadError, TransportError) as e:
+        say(str(e))
+        return 1
+    finally:
+        dl.close()
+    return 0
+
+
+# --- emulate ----------------------------------------------------------------------------------
+def _emulate(args: argparse.Namespace) -> int:
+    from plc_logic.soft_plc import SoftPlc
+
+    cfg = config_from_args(args)
+    layout = Layout.from_config(cfg)
+    url = _url(args.listen, cfg)
+    say = note("emulate")
+    out = sys.stdout
+    lock = threading.Lock()
+
+    def line(obj: dict[str, Any]) -> None:
+        with lock:
+            out.write(json.dumps(obj) + "\n")
+            out.flush()
+
+    def on_record(t: float, rec) -> None:
+        obj = {"t_s": round(t, 6)}
+        obj.update({k: v for k, v in record_json(rec).items() if k != "id"})
+        line(obj)
+
+    def on_valves(t: float, ev) -> None:
+        line({"t_s": round(t, 6), "event": "valves", "lane": ev.lane, "on": ev.on, "off": ev.off, "mask": ev.mask})
+
+    plc = SoftPlc(layout, cfg, url, encoder_start=args.encoder_start, on_record=on_record,
+                  on_valves=on_valves if args.valves else None, note=say)
+    try:
+        bound = plc.start()
+    except (OSError, RuntimeError) as e:
+        hint = " (ports below 1024 need privileges: try :1102 or :0)" if url.port and url.port < 1024 else ""
+        say(f"cannot listen on {url}: {e}{hint}")
+        return 1
+    say(f"listening on {bound}")
+    previous = signal.signal(signal.SIGTERM, lambda *a: plc.request_stop()) \
+        if threading.current_thread() is threading.main_thread() else None
+    try:
+        plc.run(args.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        plc.stop()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+    say(f"stopped after {plc.scans} scans ({plc.overruns} overruns, {plc.refused} refused writes)")
+    return 0
