@@ -1,4 +1,82 @@
-"""Config keys of the vision fusion ([depth_camera], [nir_camera], [fusion])."""
-from host.config import Key
+"""Config keys of the vision fusion: [depth_camera] calibration and [fusion] policy.
 
-KEYS: list[Key] = []
+Belt coordinates (SI): `x` along the belt, downstream from the NIR camera's view line;
+`y` across the belt from its left edge. A depth frame's rows run along the belt and its
+columns across (see `transpose`, `flip_along`, `flip_across` for other mountings).
+"""
+from __future__ import annotations
+
+from host.config import Config, ConfigError, Key, fraction, non_negative, one_of, positive, validator
+
+POLICIES = ("nir-authoritative", "both-agree")
+
+
+def _percentile(v: float) -> str | None:
+    return None if 50 <= v <= 100 else "must be within [50, 100]"
+
+
+def _pixels(v: int) -> str | None:
+    return None if 8 <= v <= 16384 else "must be within [8, 16384] pixels"
+
+
+KEYS: list[Key] = [
+    Key("depth_camera", "rows", int, 480, "frame rows (along the belt); a frame of another shape is rejected", _pixels),
+    Key("depth_camera", "cols", int, 640, "frame columns (across the belt)", _pixels),
+    Key("depth_camera", "pixel_along_m", float, 0.001875, "pixel size along the belt on the belt plane (m)", positive),
+    Key("depth_camera", "pixel_across_m", float, 0.001875, "pixel size across the belt on the belt plane (m)", positive),
+    Key("depth_camera", "offset_m", float, 0.55,
+        "belt travel from the NIR camera's view line to the centre row of the depth view (m, downstream positive); "
+        "the depth view's distance to the discharge is geometry.camera_to_discharge_m minus this"),
+    Key("depth_camera", "across_origin_m", float, 0.0,
+        "across-belt position of the outer edge of frame column 0, from the belt's left edge (m)"),
+    Key("depth_camera", "transpose", bool, False, "frame columns run along the belt (rows across) instead of rows"),
+    Key("depth_camera", "flip_along", bool, False, "frame row 0 is the downstream edge of the view (default: the upstream edge)"),
+    Key("depth_camera", "flip_across", bool, False, "frame column 0 is at the belt's right edge (default: left edge)"),
+    Key("depth_camera", "unit_m", float, 0.001, "metres per frame count (16-bit PNG and .npy in mm: 0.001)", positive),
+    Key("depth_camera", "belt_level_m", float, 0.0, "belt plane: frame reading of the bare belt at the view centre (m)"),
+    Key("depth_camera", "belt_slope_along", float, 0.0, "belt plane tilt: reading change per metre along the belt (m/m)"),
+    Key("depth_camera", "belt_slope_across", float, 0.0, "belt plane tilt: reading change per metre across the belt (m/m)"),
+    Key("depth_camera", "min_height_m", float, 0.005,
+        "height above the belt plane from which a pixel counts as material (m); set above ~4x the depth noise", positive),
+    Key("depth_camera", "max_height_m", float, 0.40, "a pixel reading higher than this above the belt is invalid (m)", positive),
+    Key("depth_camera", "max_invalid_fraction", float, 0.05,
+        "a frame with a larger share of invalid pixels (NaN, inf, out of range) is skipped; fewer are read as bare belt", fraction),
+    Key("depth_camera", "max_gap_rows", int, 2,
+        "a coverage gap between frames up to this many rows is filled from the last row; a larger one is a dropped frame",
+        lambda v: None if v >= 0 else "must be >= 0"),
+    Key("fusion", "policy", str, "nir-authoritative",
+        "nir-authoritative: NIR gangue is planned even without depth (from the NIR box, flagged); "
+        "both-agree: a gangue is planned only when the depth camera saw it too", one_of(*POLICIES)),
+    Key("fusion", "min_piece_area_m2", float, 0.0004, "blobs with a smaller area on the belt are specks and ignored (m²)", positive),
+    Key("fusion", "height_percentile", float, 98.0, "piece height h = this percentile of its (3x3-smoothed) heights", _percentile),
+    Key("fusion", "split_depth_m", float, 0.003,
+        "touching pieces are split where the height dips at least this far below the lower of two peaks (m)", positive),
+    Key("fusion", "peak_spacing_m", float, 0.02, "height peaks closer than this are one piece's (m)", positive),
+    Key("fusion", "gate_m", float, 0.04, "largest centre distance at which a NIR detection and a depth piece can match (m)", positive),
+    Key("fusion", "size_weight", float, 0.25, "weight of the box-size difference (|Δa|+|Δb|) in the matching cost", non_negative),
+    Key("fusion", "nir_wait_m", float, 0.15,
+        "a NIR detection arrives at the latest when its piece's centre is this far past the NIR view line (m)", non_negative),
+    Key("fusion", "decide_by_m", float, 1.20,
+        "every detection is decided (fused or planned alone) at the latest when its centre is this far past the NIR view line (m)",
+        positive),
+    Key("fusion", "nir_only_h_ratio", float, 0.5, "height assumed for a gangue planned from NIR alone, as a share of min(a, b)", positive),
+    Key("fusion", "emit_coal", bool, True, "also emit coal detections (the planner answers them with no plan)"),
+]
+
+
+@validator
+def _check_fusion(cfg: Config) -> None:
+    """Cross-key checks: the deadline lies before the discharge; thresholds are ordered."""
+    f, d = cfg.fusion, cfg.depth_camera
+    if f.decide_by_m >= cfg.geometry.camera_to_discharge_m:
+        raise ConfigError(f"fusion.decide_by_m: {f.decide_by_m} m must be less than "
+                          f"geometry.camera_to_discharge_m ({cfg.geometry.camera_to_discharge_m} m)")
+    if f.nir_wait_m >= f.decide_by_m:
+        raise ConfigError(f"fusion.nir_wait_m: {f.nir_wait_m} m must be less than fusion.decide_by_m ({f.decide_by_m} m)")
+    view_end = d.offset_m + d.rows * d.pixel_along_m / 2
+    if f.decide_by_m <= view_end:
+        raise ConfigError(f"fusion.decide_by_m: {f.decide_by_m} m must lie beyond the depth view's downstream edge "
+                          f"({view_end:.3f} m = depth_camera.offset_m + rows·pixel_along_m/2)")
+    if d.min_height_m >= d.max_height_m:
+        raise ConfigError(f"depth_camera.min_height_m: {d.min_height_m} m must be less than "
+                          f"depth_camera.max_height_m ({d.max_height_m} m)")

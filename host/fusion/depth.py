@@ -1,0 +1,498 @@
+"""Depth frames → pieces: frame checks, a belt-fixed mosaic, segmentation and splitting.
+
+Each frame is a 2-D height map with the encoder count at its capture. Its rows are placed
+into a mosaic in belt-fixed rows (the belt row `k` of a point is its belt-fixed position
+`s = encoder/pulses_per_m − x` divided by the along-belt pixel size; later material has a
+larger `s`). Every belt row is taken from the first frame that saw it, so overlapping
+frames, abutting frames and frames at any rate all give one consistent mosaic, and a piece
+cut by a frame edge is measured whole once the frame with its upstream end has arrived.
+
+Segmentation of the rows not yet done: threshold above the belt plane, `ndimage.label`,
+`find_objects`; a blob still touching the newest row is carried to the next frame. For a
+complete blob: box from its pixel extent, height as a high percentile of its smoothed
+heights; only a blob large enough for two pieces is searched for several height peaks
+(maxima at least `fusion.split_depth_m` above the saddle between them), and only a blob
+with several peaks is split, by a marker watershed (`ndimage.watershed_ift`) on height.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+
+from host.config import Config
+
+_EIGHT = np.ones((3, 3), dtype=bool)
+
+
+class FrameError(ValueError):
+    """A depth frame that cannot be used (shape, dtype, invalid pixels, order)."""
+
+
+@dataclass(frozen=True)
+class DepthCamera:
+    """Calibration of the depth camera, from [depth_camera] and the encoder scale."""
+
+    rows: int
+    cols: int
+    pixel_along_m: float
+    pixel_across_m: float
+    offset_m: float
+    across_origin_m: float
+    transpose: bool
+    flip_along: bool
+    flip_across: bool
+    unit_m: float
+    belt_level_m: float
+    belt_slope_along: float
+    belt_slope_across: float
+    min_height_m: float
+    max_height_m: float
+    max_invalid_fraction: float
+    max_gap_rows: int
+    pulses_per_m: float
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> "DepthCamera":
+        d = cfg.depth_camera
+        return cls(d.rows, d.cols, d.pixel_along_m, d.pixel_across_m, d.offset_m, d.across_origin_m,
+                   d.transpose, d.flip_along, d.flip_across, d.unit_m, d.belt_level_m, d.belt_slope_along,
+                   d.belt_slope_across, d.min_height_m, d.max_height_m, d.max_invalid_fraction,
+                   d.max_gap_rows, cfg.encoder.pulses_per_m)
+
+    @property
+    def length_m(self) -> float:
+        """Length of the view along the belt (m)."""
+        return self.rows * self.pixel_along_m
+
+    @property
+    def upstream_edge_m(self) -> float:
+        """x of the view's upstream edge (canonical row 0's outer edge), downstream of the NIR line."""
+        return self.offset_m - self.length_m / 2
+
+    @property
+    def raw_shape(self) -> tuple[int, int]:
+        """Shape of a frame as the camera delivers it."""
+        return (self.cols, self.rows) if self.transpose else (self.rows, self.cols)
+
+    def row_x(self) -> np.ndarray:
+        """x (m, downstream of the NIR line) of each canonical row's centre."""
+        return self.upstream_edge_m + (np.arange(self.rows) + 0.5) * self.pixel_along_m
+
+    def col_y(self) -> np.ndarray:
+        """y (m, from the belt's left edge) of each canonical column's centre."""
+        return self.across_origin_m + (np.arange(self.cols) + 0.5) * self.pixel_across_m
+
+    def canonical(self, raw: np.ndarray) -> np.ndarray:
+        """View of a raw frame with rows along the belt (row 0 upstream) and columns left→right."""
+        a = raw.T if self.transpose else raw
+        if self.flip_along:
+            a = a[::-1]
+        if self.flip_across:
+            a = a[:, ::-1]
+        return a
+
+    def raw(self, canonical: np.ndarray) -> np.ndarray:
+        """Inverse of `canonical`: a canonical array laid out as the camera delivers it."""
+        a = canonical
+        if self.flip_across:
+            a = a[:, ::-1]
+        if self.flip_along:
+            a = a[::-1]
+        return a.T if self.transpose else a
+
+    def plane_m(self) -> np.ndarray | float:
+        """Reading of the bare belt (m) per canonical pixel (a scalar when the plane is level)."""
+        if self.belt_slope_along == 0 and self.belt_slope_across == 0:
+            return self.belt_level_m
+        dx = self.row_x() - self.offset_m
+        dy = self.col_y() - (self.across_origin_m + self.cols * self.pixel_across_m / 2)
+        return (self.belt_level_m + self.belt_slope_along * dx[:, None]
+                + self.belt_slope_across * dy[None, :]).astype(np.float32)
+
+    def top_row(self, encoder: int) -> int:
+        """Belt row of canonical row 0 (the view's upstream edge) at this encoder count."""
+        p = self.pixel_along_m
+        return int(round(encoder / (self.pulses_per_m * p) - self.upstream_edge_m / p - 0.5))
+
+
+@dataclass(frozen=True)
+class SegmentParams:
+    """Segmentation settings from [fusion] (pixel units derived from the camera)."""
+
+    min_area_px: int
+    percentile: float
+    split_depth_m: float
+    peak_window_px: int
+    max_rows: int  # a blob longer than this is forced out of the carry band
+
+    @classmethod
+    def from_config(cls, cfg: Config, cam: DepthCamera) -> "SegmentParams":
+        f = cfg.fusion
+        px_area = cam.pixel_along_m * cam.pixel_across_m
+        window = max(3, int(round(f.peak_spacing_m / min(cam.pixel_along_m, cam.pixel_across_m))) | 1)
+        max_rows = int(np.ceil(2 * cfg.material.max_size_m / cam.pixel_along_m))
+        return cls(max(1, int(round(f.min_piece_area_m2 / px_area))), f.height_percentile,
+                   f.split_depth_m, window, max_rows)
+
+
+@dataclass
+class DepthPiece:
+    """One piece measured by the depth camera (belt-fixed along position `s_m`)."""
+
+    id: str
+    s_m: float  # belt-fixed along position of the box centre: encoder/pulses_per_m − x
+    y_m: float  # box centre across the belt, from its left edge
+    a_m: float  # box side along the belt
+    b_m: float  # box side across the belt
+    h_m: float  # height (robust high percentile)
+    area_m2: float
+    encoder: int  # (unwrapped) encoder count of the frame that completed it
+    frame: int  # sequence number of that frame
+    flags: tuple[str, ...] = ()
+
+    def x_at(self, encoder: int, pulses_per_m: float) -> float:
+        """Centre along the belt (downstream of the NIR line) when the encoder reads `encoder`."""
+        return encoder / pulses_per_m - self.s_m
+
+
+@dataclass
+class SegmentStats:
+    frames: int = 0
+    pieces: int = 0
+    specks: int = 0
+    splits: int = 0
+    gaps: int = 0
+    gap_rows: int = 0
+    invalid_pixels: int = 0
+    overlong: int = 0
+
+
+def frame_heights(cam: DepthCamera, frame: object, plane: np.ndarray | float,
+                  rows: slice = slice(None)) -> tuple[np.ndarray, int]:
+    """Heights above the belt plane (float32 m, canonical layout) of `rows` of a raw frame, and
+    the number of invalid pixels (set to 0); FrameError when the frame is unusable."""
+    if not isinstance(frame, np.ndarray):
+        raise FrameError(f"not an array (got {type(frame).__name__})")
+    if frame.ndim != 2 or frame.shape != cam.raw_shape:
+        raise FrameError(f"shape {tuple(frame.shape)}, expected {cam.raw_shape}")
+    if frame.dtype.kind not in "uif" or frame.dtype.itemsize > 8:
+        raise FrameError(f"dtype {frame.dtype}, expected an unsigned, signed or float array")
+    canon = cam.canonical(frame)[rows]
+    z = canon.astype(np.float32) * np.float32(cam.unit_m)
+    z -= plane if np.isscalar(plane) else plane[rows]
+    ok = (z <= cam.max_height_m) & (z >= -cam.max_height_m)  # False for NaN too
+    n_bad = int(ok.size - np.count_nonzero(ok))
+    if n_bad:
+        if n_bad > cam.max_invalid_fraction * ok.size:
+            what = "NaN or out-of-range" if frame.dtype.kind == "f" else "out-of-range"
+            raise FrameError(f"{n_bad} of {ok.size} pixels are {what} "
+                             f"(more than depth_camera.max_invalid_fraction = {cam.max_invalid_fraction})")
+        z[~ok] = 0.0
+    return z, n_bad
+
+
+def _smoothed_heights(z: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """The 3x3 mean height at each pixel of mask `m`, over the mask's own pixels only (so a
+    neighbour's wall does not bleed into a piece's height)."""
+    w = m.astype(np.float32)
+    num = ndimage.uniform_filter(np.where(m, z, np.float32(0)), size=3, mode="constant")
+    den = ndimage.uniform_filter(w, size=3, mode="constant")
+    return num[m] / den[m]
+
+
+def _crop(sl: tuple[slice, slice], m: np.ndarray) -> tuple[tuple[slice, slice], np.ndarray]:
+    """Shrink a slice (and its mask) to the mask's bounding box."""
+    rows = np.flatnonzero(m.any(axis=1))
+    cols = np.flatnonzero(m.any(axis=0))
+    r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    return ((slice(sl[0].start + r0, sl[0].start + r1), slice(sl[1].start + c0, sl[1].start + c1)),
+            m[r0:r1, c0:c1])
+
+
+class DepthSegmenter:
+    """Streaming depth segmentation: `feed(frame, encoder)` → pieces completed by that frame.
+
+    `encoder` must be unwrapped (monotone int); order and repeats are checked here.
+    `frontier_s` (m): every piece whose centre has a belt-fixed position below it is out.
+    """
+
+    def __init__(self, cam: DepthCamera, params: SegmentParams) -> None:
+        self.cam = cam
+        self.p = params
+        self.stats = SegmentStats()
+        self._plane = cam.plane_m()
+        cap = 3 * cam.rows + params.max_rows + 16
+        self._buf = np.zeros((cap, cam.cols), dtype=np.float32)
+        self._valid = np.ones(cap, dtype=bool)  # False for a row of a coverage gap
+        self._base = 0  # belt row of _buf[0]
+        self._start = 0  # first belt row not yet segmented (or carried)
+        self._hi: int | None = None  # newest belt row written
+        self._last_encoder: int | None = None
+        self._next_id = 0
+
+    # -- geometry ---------------------------------------------------------------------
+    @property
+    def frontier_s(self) -> float:
+        if self._hi is None:
+            return -np.inf
+        return self._start * self.cam.pixel_along_m
+
+    def _s_of_row(self, k: float) -> float:
+        return k * self.cam.pixel_along_m
+
+    # -- mosaic -----------------------------------------------------------------------
+    def _reset(self, first_row: int, gap_below: bool) -> None:
+        """Empty mosaic whose first live row is `first_row` (row first_row−1 invalid after a gap)."""
+        self._base = first_row - 1
+        self._buf[:] = 0
+        self._valid[:] = True
+        self._valid[0] = not gap_below
+        self._start = first_row
+        self._hi = first_row - 1
+
+    def _ensure(self, top: int) -> None:
+        """Room in the buffer for belt rows up to `top`, keeping rows from `_start` (and `_hi`)."""
+        if top - self._base + 1 <= len(self._buf):
+            return
+        keep_from = min(self._start, self._hi)
+        n_keep = self._hi - keep_from + 1
+        cap = max(len(self._buf), top - keep_from + 1 + 16)
+        i0 = keep_from - self._base
+        if cap > len(self._buf):
+            buf = np.zeros((cap, self.cam.cols), dtype=np.float32)
+            valid = np.ones(cap, dtype=bool)
+            buf[:n_keep] = self._buf[i0:i0 + n_keep]
+            valid[:n_keep] = self._valid[i0:i0 + n_keep]
+            self._buf, self._valid = buf, valid
+        else:
+            self._buf[:n_keep] = self._buf[i0:i0 + n_keep].copy()
+            self._valid[:n_keep] = self._valid[i0:i0 + n_keep].copy()
+            self._buf[n_keep:] = 0
+            self._valid[n_keep:] = True
+        self._base = keep_from
+
+    def feed(self, frame: object, encoder: int, frame_no: int | None = None) -> list[DepthPiece]:
+        """Add one frame (raw layout, encoder at capture, unwrapped) → the pieces it completes.
+
+        FrameError (state unchanged) for a bad frame, a repeated or out-of-order encoder."""
+        cam = self.cam
+        if self._last_encoder is not None:
+            if encoder == self._last_encoder:
+                raise FrameError(f"repeated frame (encoder {encoder} again)")
+            if encoder < self._last_encoder:
+                raise FrameError(f"out of encoder order ({encoder} after {self._last_encoder})")
+        top = cam.top_row(encoder)
+        bottom = top - cam.rows + 1
+        new_lo = bottom if self._hi is None else max(self._hi + 1, bottom)
+        n_new = top - new_lo + 1
+        if n_new <= 0:  # the belt moved less than a row: nothing new in this frame
+            frame_heights(cam, frame, self._plane, slice(0, 1))  # still check the frame
+            self._last_encoder = encoder
+            self.stats.frames += 1
+            return []
+        z, n_bad = frame_heights(cam, frame, self._plane, slice(0, n_new))
+        self._last_encoder = encoder
+        self.stats.frames += 1
+        self.stats.invalid_pixels += n_bad
+        seq = self.stats.frames - 1 if frame_no is None else frame_no
+        pieces: list[DepthPiece] = []
+        if self._hi is None:
+            self._reset(new_lo, gap_below=False)
+        elif new_lo - self._hi - 1 > cam.max_gap_rows:  # dropped frame(s): close the old mosaic
+            self.stats.gaps += 1
+            self.stats.gap_rows += new_lo - self._hi - 1
+            pieces = self._segment(encoder, seq, final="truncated") if self._start <= self._hi else []
+            self._reset(new_lo, gap_below=True)
+        self._ensure(top)
+        b = self._base
+        if self._hi + 1 < new_lo:  # a small gap: repeat the last row
+            self._buf[self._hi + 1 - b:new_lo - b] = self._buf[self._hi - b]
+        # canonical row i is belt row top − i: store reversed
+        self._buf[new_lo - b:top + 1 - b] = z[::-1]
+        self._valid[new_lo - b:top + 1 - b] = True
+        self._hi = top
+        return pieces + self._segment(encoder, seq, final=None)
+
+    def flush(self) -> list[DepthPiece]:
+        """End of the stream: the carried blobs are measured as they are (flagged `edge-cut`)."""
+        if self._hi is None or self._start > self._hi:
+            return []
+        return self._segment(self._last_encoder or 0, self.stats.frames - 1, final="edge-cut")
+
+    # -- segmentation -----------------------------------------------------------------
+    def _segment(self, encoder: int, frame_no: int, final: str | None) -> list[DepthPiece]:
+        """Segment the live rows. A blob on the newest row is carried to the next frame unless
+        `final` (then it is measured and flagged `final`); of a carried blob that splits into
+        several pieces, those clear of the newest row are measured now and the rest carried."""
+        b, start, hi = self._base, self._start, self._hi
+        region = self._buf[start - b:hi + 1 - b]
+        rows = len(region)
+        mask = region > self.cam.min_height_m
+        lab, n = ndimage.label(mask, structure=_EIGHT)
+        if n == 0:
+            self._start = hi + 1
+            return []
+        objs = ndimage.find_objects(lab)
+        areas = np.bincount(lab.ravel(), minlength=n + 1)
+        on_top = np.zeros(n + 1, dtype=bool)
+        if final is None:
+            top_labels = np.unique(lab[-1])
+            on_top[top_labels[top_labels > 0]] = True
+        carry_from = rows  # first region row still carried
+        pieces: list[DepthPiece] = []
+        for i in range(1, n + 1):
+            sl = objs[i - 1]
+            if areas[i] < self.p.min_area_px:
+                if on_top[i]:
+                    carry_from = min(carry_from, sl[0].start)
+                else:
+                    self.stats.specks += 1
+                continue
+            flags: list[str] = []
+            if on_top[i] and rows - sl[0].start > self.p.max_rows:  # never ends: measure it now
+                on_top[i] = False
+                self.stats.overlong += 1
+                flags.append("overlong")
+            if final is not None and sl[0].stop == rows:
+                flags.append(final)
+            m = lab[sl] == i
+            if on_top[i] and areas[i] < 2 * self.p.min_area_px:
+                carry_from = min(carry_from, sl[0].start)
+                continue
+            parts, ws = self._split(region, sl, m)
+            if len(parts) > 1:
+                flags.append("split")
+            big = [pt for pt in parts if np.count_nonzero(pt[1]) >= self.p.min_area_px]
+            if on_top[i]:
+                done = [pt for pt in big if pt[0][0].stop < rows]
+                if not done:
+                    carry_from = min(carry_from, sl[0].start)
+                    continue
+                # carry what the done parts' floods did not take, where it reaches the newest
+                # row; thin strips (crease pixels) are opened away except in the newest rows
+                rest = m & ~np.isin(ws, [pt[2] for pt in done])
+                keep = ndimage.binary_opening(rest, structure=_EIGHT)
+                keep[-2:] |= rest[-2:]
+                rlab, _ = ndimage.label(keep, structure=_EIGHT)
+                top_l = np.unique(rlab[-1])
+                carry = np.isin(rlab, top_l[top_l > 0])
+                carry_rows = np.flatnonzero(carry.any(axis=1))
+                if len(carry_rows):
+                    carry_from = min(carry_from, sl[0].start + int(carry_rows[0]))
+            else:
+                done = big
+            self.stats.specks += len(parts) - len(big)
+            if len(done) > 1 or (len(done) == 1 and len(parts) > 1):
+                self.stats.splits += 1
+            for psl, pm, _ in done:
+                pieces.append(self._piece(psl, pm, _smoothed_heights(region[psl], pm), start,
+                                          encoder, frame_no, flags))
+            if on_top[i]:
+                region[sl][m & ~carry] = 0
+        # forget everything below the carried rows; clear finished blobs above them
+        if carry_from < rows:
+            sub = lab[carry_from:]
+            region[carry_from:][(sub > 0) & ~on_top[sub]] = 0
+        self._start = start + carry_from
+        self.stats.pieces += len(pieces)
+        return pieces
+
+    def _split(self, region: np.ndarray, sl: tuple[slice, slice], m: np.ndarray
+               ) -> tuple[list[tuple[tuple[slice, slice], np.ndarray, int]], np.ndarray]:
+        """The pieces of one blob as (region slice, mask, flood label) — several when it holds
+        several height peaks (any size: the caller drops specks), else the blob itself — and
+        the flood labels over the blob's slice."""
+        whole = [(sl, m, 1)], m.astype(np.int32)
+        z = np.where(m, region[sl], np.float32(0))
+        if np.count_nonzero(m) < 2 * self.p.min_area_px:
+            return whole
+        zs = ndimage.uniform_filter(z, size=3, mode="constant")
+        peaks = self._peaks(zs, m)
+        if len(peaks) < 2:
+            return whole
+        ws = self._watershed(z, m, peaks)
+        parts = []
+        for j, ssl in enumerate(ndimage.find_objects(ws), start=1):
+            if ssl is None:
+                continue
+            # pixels in the crease between two pieces may go either way in the flood; an opening
+            # drops such thin strips from the part
+            mm = ndimage.binary_opening(ws[ssl] == j, structure=_EIGHT)
+            if not mm.any():
+                continue
+            ssl, mm = _crop(ssl, mm)
+            parts.append(((slice(sl[0].start + ssl[0].start, sl[0].start + ssl[0].stop),
+                           slice(sl[1].start + ssl[1].start, sl[1].start + ssl[1].stop)), mm, j))
+        return (parts, ws) if parts else whole
+
+    def _piece(self, sl: tuple[slice, slice], m: np.ndarray, heights: np.ndarray, start: int,
+               encoder: int, frame_no: int, flags: list[str]) -> DepthPiece:
+        cam = self.cam
+        k0, k1 = start + sl[0].start, start + sl[0].stop - 1  # belt rows (inclusive)
+        j0, j1 = sl[1].start, sl[1].stop - 1
+        q = int(round(self.p.percentile / 100 * (len(heights) - 1)))
+        h = float(np.partition(heights, q)[q])
+        fl = list(flags)
+        if j0 == 0 or j1 == cam.cols - 1:
+            fl.append("edge")
+        vb = self._valid
+        b = self._base
+        if (k0 - 1 - b >= 0 and not vb[k0 - 1 - b]) or (k1 + 1 - b < len(vb) and not vb[k1 + 1 - b]):
+            fl.append("truncated")
+        self._next_id += 1
+        return DepthPiece(
+            id=f"d{self._next_id}",
+            s_m=self._s_of_row((k0 + k1) / 2),
+            y_m=cam.across_origin_m + ((j0 + j1) / 2 + 0.5) * cam.pixel_across_m,
+            a_m=(k1 - k0 + 1) * cam.pixel_along_m,
+            b_m=(j1 - j0 + 1) * cam.pixel_across_m,
+            h_m=h,
+            area_m2=float(m.sum()) * cam.pixel_along_m * cam.pixel_across_m,
+            encoder=encoder, frame=frame_no, flags=tuple(fl))
+
+    def _peaks(self, zs: np.ndarray, m: np.ndarray) -> list[tuple[int, int]]:
+        """Height peaks of a blob that stand at least split_depth above the saddle to any higher one."""
+        w = self.p.peak_window_px
+        zmax = ndimage.maximum_filter(zs, size=w, mode="constant")
+        cand = (zs == zmax) & m & (zs > self.cam.min_height_m + self.p.split_depth_m)
+        clab, nc = ndimage.label(cand, structure=_EIGHT)
+        if nc <= 1:
+            return [(0, 0)] * nc
+        pos = ndimage.maximum_position(zs, clab, np.arange(1, nc + 1))
+        pos = sorted(pos, key=lambda p: -zs[p])
+        kept: list[tuple[int, int]] = [pos[0]]
+        depth = self.p.split_depth_m
+        t = np.linspace(0.0, 1.0, 2 * w + 2)
+        for p in pos[1:]:
+            zp = zs[p]
+            level = zp - depth
+            higher = np.array(pos[:pos.index(p)], dtype=float)
+            # cheap: a straight path to a higher peak that never drops below the level
+            rr = np.rint(higher[:, 0:1] + (p[0] - higher[:, 0:1]) * t).astype(int)
+            cc = np.rint(higher[:, 1:2] + (p[1] - higher[:, 1:2]) * t).astype(int)
+            if np.any(zs[rr, cc].min(axis=1) > level):
+                continue
+            comp, _ = ndimage.label((zs > level) & m, structure=_EIGHT)
+            if zs[comp == comp[p]].max() > zp:
+                continue
+            kept.append(p)
+        return kept
+
+    def _watershed(self, z: np.ndarray, m: np.ndarray, peaks: list[tuple[int, int]]) -> np.ndarray:
+        """Marker watershed on the (unsmoothed) heights: smoothing would blur the walls at the
+        pieces' rims into low paths along which one flood could claim a neighbour's rim. A part
+        of a region not connected to its marker is dropped (0)."""
+        top = float(z.max())
+        inv = np.where(m, (top - z) / top * 60000.0, 65535.0).astype(np.uint16)
+        markers = np.zeros(z.shape, dtype=np.int32)
+        for j, p in enumerate(peaks, start=1):
+            markers[p] = j
+        ws = ndimage.watershed_ift(inv, markers, structure=_EIGHT)
+        ws[~m] = 0
+        for j, p in enumerate(peaks, start=1):
+            comp, nc = ndimage.label(ws == j, structure=_EIGHT)
+            if nc > 1:
+                ws[(comp > 0) & (comp != comp[p])] = 0
+        return ws

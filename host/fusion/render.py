@@ -1,0 +1,318 @@
+"""Synthetic truth for the vision: depth frames and NIR detections of known pieces.
+
+Each piece is an ellipsoid lying in its posture on the belt: axes `a_m` (along the belt
+before yaw), `b_m` (across) and `h_m` (vertical), turned by `yaw_rad` about the vertical.
+Its box as the planner sees it is the axis-aligned box in belt coordinates (`box_a_m`,
+`box_b_m`, `h_m`). Positions are belt-fixed: `x0_m` is the centre's x (downstream of the
+NIR view line) when the encoder reads 0, so at count E the centre is at x0 + E/pulses_per_m.
+
+Used by the tests (known truth), the benchmark and the HIL's vision emulation:
+
+    cam = DepthRenderer(cfg, noise_m=0.001, seed=1)
+    frame = cam.render(pieces, encoder)          # raw layout and units of the camera
+    nir = nir_detection(piece, cfg, rng)          # one NIR JSON object
+    scene = make_scene(cfg, n=500, touching=0.5)  # pieces + NIR lines + frame encoders
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+
+from host.config import Config
+from host.fusion.depth import DepthCamera
+
+POSTURES = ("flat", "oblate", "vertical")
+
+
+@dataclass(frozen=True)
+class TruthPiece:
+    """A piece on the belt as it really is."""
+
+    id: str
+    cls: str  # "gangue" | "coal"
+    x0_m: float  # centre along the belt when the encoder reads 0 (m, downstream of the NIR line)
+    y_m: float  # centre across the belt from its left edge (m)
+    a_m: float  # ellipsoid axis along the belt before yaw (m)
+    b_m: float  # ellipsoid axis across the belt before yaw (m)
+    h_m: float  # height (m)
+    yaw_rad: float = 0.0
+
+    @property
+    def box_a_m(self) -> float:
+        """Side of the axis-aligned box along the belt (m)."""
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        return 2 * math.hypot(self.a_m / 2 * c, self.b_m / 2 * s)
+
+    @property
+    def box_b_m(self) -> float:
+        """Side of the axis-aligned box across the belt (m)."""
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        return 2 * math.hypot(self.a_m / 2 * s, self.b_m / 2 * c)
+
+    def x_at(self, encoder: int, pulses_per_m: float) -> float:
+        return self.x0_m + encoder / pulses_per_m
+
+    def lane(self, lane_width_m: float, lanes: int) -> int:
+        return min(max(int(self.y_m // lane_width_m), 0), lanes - 1)
+
+
+class DepthRenderer:
+    """Renders height maps of TruthPieces as the configured depth camera delivers them."""
+
+    def __init__(self, cfg: Config, noise_m: float = 0.001, dropout: float = 0.0, seed: int = 0,
+                 dtype: type = np.float32) -> None:
+        self.cam = DepthCamera.from_config(cfg)
+        self.noise_m = noise_m
+        self.dropout = dropout  # share of pixels returned as NaN (float) or 0 (integer)
+        self.rng = np.random.default_rng(seed)
+        self.dtype = np.dtype(dtype)
+        self._x = self.cam.row_x()
+        self._y = self.cam.col_y()
+        self._plane = self.cam.plane_m()
+
+    def heights(self, pieces: Sequence[TruthPiece], encoder: int) -> np.ndarray:
+        """Noise-free heights above the belt (m), canonical layout (rows along, row 0 upstream)."""
+        cam = self.cam
+        z = np.zeros((cam.rows, cam.cols), dtype=np.float32)
+        ppm, pa, pc = cam.pulses_per_m, cam.pixel_along_m, cam.pixel_across_m
+        x_lo, y_lo = cam.upstream_edge_m, cam.across_origin_m
+        for p in pieces:
+            xc, yc = p.x_at(encoder, ppm), p.y_m
+            ha, hb = p.box_a_m / 2, p.box_b_m / 2
+            i0 = max(int(math.floor((xc - ha - x_lo) / pa)), 0)
+            i1 = min(int(math.ceil((xc + ha - x_lo) / pa)) + 1, cam.rows)
+            j0 = max(int(math.floor((yc - hb - y_lo) / pc)), 0)
+            j1 = min(int(math.ceil((yc + hb - y_lo) / pc)) + 1, cam.cols)
+            if i0 >= i1 or j0 >= j1:
+                continue
+            dx = (self._x[i0:i1] - xc)[:, None]
+            dy = (self._y[j0:j1] - yc)[None, :]
+            c, s = math.cos(p.yaw_rad), math.sin(p.yaw_rad)
+            u = (dx * c + dy * s) / (p.a_m / 2)
+            v = (-dx * s + dy * c) / (p.b_m / 2)
+            q = 1.0 - u * u - v * v
+            half = p.h_m / 2
+            top = np.where(q >= 0, half * (1.0 + np.sqrt(np.maximum(q, 0.0))), 0.0)
+            np.maximum(z[i0:i1, j0:j1], top.astype(np.float32), out=z[i0:i1, j0:j1])
+        return z
+
+    def render(self, pieces: Sequence[TruthPiece], encoder: int) -> np.ndarray:
+        """One raw frame at `encoder`: heights + belt plane + noise, in the camera's units, dtype, layout."""
+        cam = self.cam
+        z = self.heights(pieces, encoder)
+        if self.noise_m > 0:
+            z += self.rng.standard_normal(z.shape, dtype=np.float32) * np.float32(self.noise_m)
+        z += self._plane
+        counts = z / np.float32(cam.unit_m)
+        if self.dropout > 0:
+            holes = self.rng.random(z.shape) < self.dropout
+        if self.dtype.kind == "f":
+            out = counts.astype(self.dtype)
+            if self.dropout > 0:
+                out[holes] = np.nan
+        else:
+            info = np.iinfo(self.dtype)
+            out = np.clip(np.rint(counts), info.min, info.max).astype(self.dtype)
+            if self.dropout > 0:
+                out[holes] = 0
+        return np.ascontiguousarray(cam.raw(out))
+
+
+def nir_detection(piece: TruthPiece, cfg: Config, rng: np.random.Generator | None = None,
+                  pos_sigma_m: float = 0.0, size_sigma: float = 0.0, class_error: float = 0.0,
+                  capture_x_m: float | None = None) -> dict:
+    """The NIR camera's detection of `piece`: captured when its centre is at `capture_x_m`
+    (default: its upstream edge has just crossed the NIR line, x = box_a/2), with Gaussian
+    position noise (m), relative size noise and a chance of the wrong class."""
+    rng = rng if rng is not None else np.random.default_rng()
+    ppm = cfg.encoder.pulses_per_m
+    x_cap = piece.box_a_m / 2 if capture_x_m is None else capture_x_m
+    encoder = int(round((x_cap - piece.x0_m) * ppm))
+    x = piece.x_at(encoder, ppm)
+    cls = piece.cls
+    if class_error > 0 and rng.random() < class_error:
+        cls = "coal" if cls == "gangue" else "gangue"
+    noise = rng.standard_normal(4) if (pos_sigma_m > 0 or size_sigma > 0) else np.zeros(4)
+    lanes, width = cfg.belt.lanes, cfg.belt.lane_width_m
+    return {
+        "id": piece.id, "encoder": encoder, "class": cls,
+        "x_m": round(x + pos_sigma_m * noise[0], 6),
+        "y_m": round(piece.y_m + pos_sigma_m * noise[1], 6),
+        "a_m": round(piece.box_a_m * max(0.2, 1 + size_sigma * noise[2]), 6),
+        "b_m": round(piece.box_b_m * max(0.2, 1 + size_sigma * noise[3]), 6),
+        "lane": piece.lane(width, lanes),
+    }
+
+
+def random_piece(rng: np.random.Generator, ident: str, cls: str, sizes: tuple[float, float] = (0.05, 0.20),
+                 posture: str | None = None, yaw: bool = True, min_h_m: float = 0.015) -> TruthPiece:
+    """A piece with a, b uniform in `sizes`, a posture (Table 1) and its height; position 0."""
+    a, b = rng.uniform(*sizes, size=2)
+    posture = posture or POSTURES[int(rng.integers(3))]
+    m = min(a, b)
+    if posture == "flat":
+        h = m / rng.uniform(1.4, 3.0)
+    elif posture == "oblate":
+        h = m / rng.uniform(0.65, 1.25)
+    else:
+        h = m / rng.uniform(0.35, 0.55)
+    h = float(np.clip(h, min_h_m, 0.28))
+    yaw_rad = float(rng.uniform(-math.pi / 2, math.pi / 2)) if yaw else 0.0
+    return TruthPiece(ident, cls, 0.0, 0.0, float(a), float(b), h, yaw_rad)
+
+
+def _ellipse_points(p: TruthPiece, x: float, y: float, n: int = 48) -> np.ndarray:
+    t = np.linspace(0, 2 * math.pi, n, endpoint=False)
+    u, v = p.a_m / 2 * np.cos(t), p.b_m / 2 * np.sin(t)
+    c, s = math.cos(p.yaw_rad), math.sin(p.yaw_rad)
+    return np.stack([x + u * c - v * s, y + u * s + v * c], axis=1)
+
+
+def _inside(p: TruthPiece, x: float, y: float, pts: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """Which points lie inside p's silhouette (centred at x, y) grown by `margin` (m)."""
+    c, s = math.cos(p.yaw_rad), math.sin(p.yaw_rad)
+    dx, dy = pts[:, 0] - x, pts[:, 1] - y
+    u = (dx * c + dy * s) / (p.a_m / 2 + margin)
+    v = (-dx * s + dy * c) / (p.b_m / 2 + margin)
+    return u * u + v * v < 1.0
+
+
+def _overlaps(p: TruthPiece, x: float, y: float, q: TruthPiece, qx: float, qy: float, margin: float = 0.0) -> bool:
+    return bool(_inside(p, x, y, _ellipse_points(q, qx, qy), margin).any()
+                or _inside(q, qx, qy, _ellipse_points(p, x, y), margin).any())
+
+
+def touching_offset(p: TruthPiece, q: TruthPiece, angle: float, overlap_m: float = 0.0) -> tuple[float, float]:
+    """Centre offset (dx, dy) of q from p along `angle` at which their silhouettes touch,
+    pushed `overlap_m` closer so that they meet on the pixel grid."""
+    ux, uy = math.cos(angle), math.sin(angle)
+    lo, hi = 0.0, (max(p.a_m, p.b_m) + max(q.a_m, q.b_m))
+    for _ in range(30):
+        mid = (lo + hi) / 2
+        if _overlaps(p, 0.0, 0.0, q, mid * ux, mid * uy):
+            lo = mid
+        else:
+            hi = mid
+    d = hi - overlap_m
+    return d * ux, d * uy
+
+
+@dataclass
+class Scene:
+    """A stream of known pieces at a belt speed, with its NIR lines and frame encoders."""
+
+    pieces: list[TruthPiece]
+    nir: list[dict]  # sorted by encoder
+    frame_encoders: list[int]
+    cfg: Config
+    touching_ids: set[str] = field(default_factory=set)
+
+    def truth(self) -> dict[str, TruthPiece]:
+        return {p.id: p for p in self.pieces}
+
+    def events(self, renderer: DepthRenderer) -> Iterator[tuple[str, object, int]]:
+        """("nir", obj, encoder) and ("frame", array, encoder) in encoder order (frames rendered lazily)."""
+        ppm = self.cfg.encoder.pulses_per_m
+        cam = renderer.cam
+        i = 0
+        # pieces sorted by when they reach the depth view, for cheap culling
+        order = sorted(self.pieces, key=lambda p: -p.x0_m)
+        lo = 0
+        for e in self.frame_encoders:
+            while i < len(self.nir) and self.nir[i]["encoder"] <= e:
+                yield "nir", self.nir[i], self.nir[i]["encoder"]
+                i += 1
+            x_lo, x_hi = cam.upstream_edge_m - 0.2, cam.upstream_edge_m + cam.length_m + 0.2
+            while lo < len(order) and order[lo].x_at(e, ppm) > x_hi:
+                lo += 1
+            visible = []
+            for p in order[lo:]:
+                x = p.x_at(e, ppm)
+                if x < x_lo:
+                    break
+                visible.append(p)
+            yield "frame", renderer.render(visible, e), e
+        for obj in self.nir[i:]:
+            yield "nir", obj, obj["encoder"]
+
+
+def make_scene(cfg: Config, n: int = 200, touching: float = 0.5, gangue_fraction: float = 0.5,
+               fps: float | None = None, seed: int = 0, sizes: tuple[float, float] = (0.05, 0.20),
+               pos_sigma_m: float = 0.002, size_sigma: float = 0.03, yaw: bool = True,
+               spacing_m: float = 0.12, encoder0: int = 0) -> Scene:
+    """`n` pieces fed along the lanes at belt.speed_mps; a share `touching` of them in touching
+    clusters of 2–3. Frames at `fps` (default: abutting frames, one view length apart)."""
+    rng = np.random.default_rng(seed)
+    ppm, v = cfg.encoder.pulses_per_m, cfg.belt.speed_mps
+    lanes, width = cfg.belt.lanes, cfg.belt.lane_width_m
+    cam = DepthCamera.from_config(cfg)
+    placed: list[tuple[TruthPiece, float, float]] = []  # piece, s (belt-fixed, later = larger), y
+    touching_ids: set[str] = set()
+    front = [0.0] * lanes  # per lane: the s beyond which the next cluster starts
+    count = 0
+    while count < n:
+        lane = int(rng.integers(lanes))
+        size = 1 if rng.random() >= touching else int(rng.integers(2, 4))
+        size = min(size, n - count)
+        cls_list = ["gangue" if rng.random() < gangue_fraction else "coal" for _ in range(size)]
+        members = [random_piece(rng, f"p{count + k}", cls_list[k], sizes, yaw=yaw) for k in range(size)]
+        for attempt in range(50):
+            base_s = front[lane] + spacing_m * rng.uniform(0.3, 1.5) + members[0].box_a_m / 2
+            y0 = (lane + 0.5) * width + rng.uniform(-0.2, 0.2) * width
+            cluster = [(members[0], base_s, y0)]
+            for q in members[1:]:
+                for _ in range(20):
+                    anchor, s_a, y_a = cluster[int(rng.integers(len(cluster)))]
+                    ang = rng.uniform(0, 2 * math.pi)
+                    dx, dy = touching_offset(anchor, q, ang, overlap_m=rng.uniform(0.0, 0.001))
+                    cand = (q, s_a - dx, y_a + dy)  # x grows downstream, s upstream
+                    if not any(_overlaps(q, -cand[1], cand[2], o, -so, yo, 0.0005)
+                               for o, so, yo in cluster if o is not anchor):
+                        cluster.append(cand)
+                        break
+            ok = len(cluster) == size and all(
+                cam.across_origin_m + 0.004 < y - pc.box_b_m / 2 and y + pc.box_b_m / 2 < cam.across_origin_m
+                + cam.cols * cam.pixel_across_m - 0.004 for pc, _, y in cluster)
+            ok = ok and not any(_overlaps(pc, -s, y, o, -so, yo, 0.006)
+                                for pc, s, y in cluster for o, so, yo in placed[-6 * lanes:])
+            if ok:
+                break
+        else:
+            continue
+        for pc, s, y in cluster:
+            placed.append((pc, s, y))
+            if size > 1:
+                touching_ids.add(pc.id)
+            for ln in range(lanes):
+                if abs((ln + 0.5) * width - y) < width:
+                    front[ln] = max(front[ln], s + pc.box_a_m / 2)
+        count += size
+    pieces = [TruthPiece(p.id, p.cls, -s, y, p.a_m, p.b_m, p.h_m, p.yaw_rad) for p, s, y in placed]
+    pieces = [TruthPiece(p.id, p.cls, p.x0_m - encoder0 / ppm, p.y_m, p.a_m, p.b_m, p.h_m, p.yaw_rad)
+              for p in pieces]
+    nir = sorted((nir_detection(p, cfg, rng, pos_sigma_m, size_sigma) for p in pieces), key=lambda o: o["encoder"])
+    # frames: from before the first piece reaches the view until the last has left it
+    step = cam.length_m if fps is None else v / fps
+    x_first = max(p.x0_m + p.box_a_m / 2 for p in pieces)
+    x_last = min(p.x0_m - p.box_a_m / 2 for p in pieces)
+    e_start = (cam.upstream_edge_m - x_first - 0.05) * ppm
+    e_stop = (cam.upstream_edge_m + cam.length_m - x_last + 0.05) * ppm
+    encs = [int(round(e)) for e in np.arange(e_start, e_stop + step * ppm, step * ppm)]
+    return Scene(pieces, nir, encs, cfg, touching_ids)
+
+
+def save_frame(path: str | Path, frame: np.ndarray) -> None:
+    """Write a frame as .npy, or as a 16-bit PNG (uint16 counts) for a .png path."""
+    path = Path(path)
+    if path.suffix.lower() == ".png":
+        from PIL import Image
+
+        if frame.dtype != np.uint16:
+            raise ValueError(f"a PNG frame must be uint16 counts (got {frame.dtype})")
+        Image.fromarray(frame).save(path)
+    else:
+        np.save(path, frame)
