@@ -1,0 +1,143 @@
+"""One HIL run: the feed, the cameras, the host (real planner), the link, the PLC (real function
+block on the real byte image), the valves, then every piece's flight through the plant.
+
+Every random draw comes from `sim.seed`, one stream per part (the feed does not change with the
+strategy, so the three strategies of Table 5 sort the very same pieces).
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import simpy
+
+from hil import feeder, plant, vision
+from hil.belt import US, Belt
+from hil.feeder import Pieces
+from hil.host import Host, PlanLog
+from hil.network import Link
+from hil.plc import SoftPlc
+from hil.valves import Blows, ValveBank
+from host.config import Config
+from plc_logic.layout import FLAG
+
+TAIL_S = 1.5  # after the last piece leaves the edge: every blow is over, every piece has landed
+
+
+@dataclass
+class Run:
+    """Everything a run produced, per piece (arrays indexed by piece id) and in total."""
+
+    cfg: Config
+    scenario: str
+    pieces: Pieces
+    det: vision.Detections
+    plans: PlanLog
+    t_edge_us: np.ndarray
+    v_leave: np.ndarray
+    flight: plant.Flight
+    blows: Blows
+    fire_flags: np.ndarray  # -1: no record
+    on_pulse: np.ndarray
+    off_pulse: np.ndarray
+    fire_duration_us: np.ndarray
+    on_scan_us: np.ndarray  # -1: never opened
+    off_scan_us: np.ndarray
+    air_on_us: np.ndarray  # -1: no air of its own
+    air_off_us: np.ndarray
+    onset_error_mm: np.ndarray  # NaN: not fired
+    sim_us: int
+    wall_s: float
+    scans: int
+    counters: dict
+    air_nl: float
+    belt: Belt
+
+
+def _streams(seed: int) -> dict[str, np.random.Generator]:
+    names = ("feed", "vision", "network", "valves", "plant")
+    return {n: np.random.default_rng(s) for n, s in zip(names, np.random.SeedSequence(seed).spawn(len(names)))}
+
+
+def _deliver_frames(env: simpy.Environment, batches, store: simpy.Store):
+    for at, idx in batches:
+        if at > env.now:
+            yield env.timeout(at - env.now)
+        store.put(idx)
+
+
+def run(cfg: Config, scenario: str = "", progress: bool | None = None, trace: int = 0) -> Run:
+    """Run the scenario `cfg`; `progress` None: a bar on a terminal only; `trace`: keep the
+    flight paths of that many gangue for the plots."""
+    wall0 = time.perf_counter()
+    rng = _streams(cfg.sim.seed)
+    belt = Belt(cfg)
+    pieces = feeder.generate(cfg, rng["feed"])
+    det = vision.observe(cfg, belt, pieces, rng["vision"])
+    env = simpy.Environment()
+    valves = ValveBank(cfg, rng["valves"])
+    plc = SoftPlc(env, cfg, belt, valves)
+    host = Host(env, cfg, plc, Link(cfg, rng["network"]), pieces.lane, det)
+    env.process(_deliver_frames(env, vision.frame_batches(det), host.frames))
+    t_edge = belt.time_at_travel(pieces.s_cam_m + cfg.geometry.camera_to_discharge_m)
+    end_us = int(max(cfg.sim.duration_s * US, float(np.max(t_edge, initial=0.0))) + TAIL_S * US)
+    _advance(env, end_us, progress)
+    # -- the fire log per piece ---------------------------------------------------------------
+    n = len(pieces)
+    flags = np.full(n, -1, dtype=np.int64)
+    on_pulse = np.zeros(n, dtype=np.int64)
+    off_pulse = np.zeros(n, dtype=np.int64)
+    duration = np.zeros(n, dtype=np.int64)
+    on_scan = np.full(n, -1, dtype=np.int64)
+    off_scan = np.full(n, -1, dtype=np.int64)
+    air_on = np.full(n, -1, dtype=np.int64)
+    air_off = np.full(n, -1, dtype=np.int64)
+    for seq, (rec, t_log) in plc.records.items():
+        i = host.seq_piece.get(seq)
+        if i is None:
+            continue
+        flags[i], on_pulse[i], off_pulse[i], duration[i] = rec.flags, rec.on_pulse, rec.off_pulse, rec.duration_us
+        if not rec.flags & FLAG["not_fired"]:
+            on_scan[i], off_scan[i] = t_log - rec.duration_us, t_log
+            air_on[i] = valves.air_on.get((rec.lane, int(on_scan[i])), -1)
+            air_off[i] = valves.air_off.get((rec.lane, t_log), -1)
+    # -- blow onset vs the ideal moment (as belt travel) ----------------------------------------
+    onset = np.full(n, np.nan)
+    fired = air_on >= 0
+    ideal = det.travel_m[fired] + host.log.lead_m[fired]
+    onset[fired] = (belt.travel_m(air_on[fired]) - ideal) * 1e3
+    # -- the flights ----------------------------------------------------------------------------
+    r = rng["plant"]
+    v_leave = belt.speed_mps(t_edge) * cfg.plant.edge_speed_factor * (1 + cfg.plant.edge_speed_sigma * r.standard_normal(n))
+    blows = valves.blows()
+    g = np.flatnonzero(pieces.gangue & (air_on >= 0))[:trace]
+    flight = plant.fly(cfg, t_edge, v_leave, pieces.lane, pieces.a_m, pieces.b_m, pieces.h_m, pieces.y_m,
+                       pieces.mass_kg, blows, trace=tuple(g.tolist()))
+    fb = plc.fb
+    counters = {"executed": fb.executed, "late": fb.late, "overflow": fb.overflow, "clamped": fb.clamped,
+                "rejected": fb.rejected, "watchdog_trips": fb.watchdog_trips, "requests": host.requests,
+                "lost_segments": host.link.lost, "dropped": int(host.log.dropped.sum()),
+                "plan_errors": len(host.log.error)}
+    return Run(cfg, scenario, pieces, det, host.log, t_edge.astype(np.int64), v_leave, flight, blows, flags, on_pulse,
+               off_pulse, duration, on_scan, off_scan, air_on, air_off, onset, end_us,
+               time.perf_counter() - wall0, plc.scans, counters, valves.air_nl(), belt)
+
+
+def _advance(env: simpy.Environment, end_us: int, progress: bool | None) -> None:
+    """env.run to `end_us`, with a progress bar (simulated seconds) on a terminal."""
+    show = sys.stderr.isatty() if progress is None else progress
+    if not show:
+        env.run(until=end_us)
+        return
+    from tqdm import tqdm
+
+    total = end_us / US
+    with tqdm(total=round(total, 1), unit="sim s", file=sys.stderr, leave=False, dynamic_ncols=True) as bar:
+        step = max(US, end_us // 200)
+        t = 0
+        while t < end_us:
+            t = min(end_us, t + step)
+            env.run(until=t)
+            bar.update(round(step / US, 3))

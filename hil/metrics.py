@@ -1,0 +1,124 @@
+"""The run's figures, as the paper defines them (Table 5) and as a rig engineer reads them.
+
+- sorting_performance = gangue hit by the jet / all gangue; a piece is hit when the jets changed
+  its speed by at least `bins.hit_min_dv_mps`;
+- sorting_accuracy = gangue hit and landed in [bins.gangue_min_m, bins.gangue_max_m] / gangue hit;
+- coal_ejected: coal that landed in the gangue window; late_plans: entries the PLC skipped as late
+  plus plans the host had to drop (full ring);
+- blow_onset_error_mm: |belt travel between the moment the air reached the nozzle and the moment
+  the plan meant it to| (p50, p99, max), and its analytic floor
+  v·scan/2 + one encoder count + v·valve jitter;
+- air_nl: air drawn by the valves (normal litres).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from hil.harness import Run
+
+BINS = ("coal", "gangue", "overshoot")
+
+
+def bin_of(run: Run) -> np.ndarray:
+    """0 coal bin (short of the window), 1 gangue window, 2 beyond it."""
+    b = run.cfg.bins
+    x = run.flight.landing_m
+    return np.where(x < b.gangue_min_m, 0, np.where(x <= b.gangue_max_m, 1, 2))
+
+
+def hit_of(run: Run) -> np.ndarray:
+    return run.flight.jet_dv_mps >= run.cfg.bins.hit_min_dv_mps
+
+
+def onset_floor_mm(cfg) -> float:
+    v = cfg.belt.speed_mps
+    return (v * cfg.plc.scan_s / 2 + 1.0 / cfg.encoder.pulses_per_m + v * cfg.valves.jitter_s) * 1e3
+
+
+def _stats(v: np.ndarray) -> dict:
+    if not len(v):
+        return {"p50": None, "p99": None, "max": None}
+    a = np.abs(v)
+    return {"p50": round(float(np.percentile(a, 50)), 4), "p99": round(float(np.percentile(a, 99)), 4),
+            "max": round(float(a.max()), 4)}
+
+
+def metrics(run: Run) -> dict:
+    cfg = run.cfg
+    g = run.pieces.gangue
+    hit = hit_of(run)
+    in_window = bin_of(run) == 1
+    gangue, coal = int(g.sum()), int((~g).sum())
+    gangue_hit = int((g & hit).sum())
+    gangue_sorted = int((g & hit & in_window).sum())
+    onset = run.onset_error_mm[~np.isnan(run.onset_error_mm)]
+    c = run.counters
+    planned = run.plans.seq >= 0
+    return {
+        "scenario": run.scenario,
+        "strategy": cfg.host.strategy,
+        "belt_speed_mps": cfg.belt.speed_mps,
+        "sim_seconds": round(run.sim_us / 1e6, 3),
+        "wall_seconds": round(run.wall_s, 3),
+        "real_time_factor": round(run.sim_us / 1e6 / max(run.wall_s, 1e-9), 1),
+        "pieces": len(g),
+        "gangue": gangue,
+        "gangue_hit": gangue_hit,
+        "gangue_sorted": gangue_sorted,
+        "sorting_performance": round(gangue_hit / gangue, 4) if gangue else None,
+        "sorting_accuracy": round(gangue_sorted / gangue_hit, 4) if gangue_hit else None,
+        "coal": coal,
+        "coal_ejected": int((~g & in_window).sum()),
+        "coal_ejected_fraction": round(float((~g & in_window).sum()) / coal, 4) if coal else None,
+        "late_plans": int(c["late"] + c["dropped"]),
+        "plans": int(planned.sum()),
+        "plans_executed": int(c["executed"]),
+        "gangue_not_planned": int((g & ~planned).sum()),
+        "blow_onset_error_mm": _stats(onset),
+        "blow_onset_floor_mm": round(onset_floor_mm(cfg), 4),
+        "blow_onset_bias_mm": round(float(np.mean(onset)), 4) if len(onset) else None,
+        "air_nl": round(run.air_nl, 2),
+        "plc_scans": run.scans,
+        "plc_scans_every": int(run.sim_us // max(1, round(cfg.plc.scan_s * 1e6))),
+        "watchdog_trips": int(c["watchdog_trips"]),
+        "clamped": int(c["clamped"]),
+        "rejected": int(c["rejected"]),
+        "network_requests": int(c["requests"]),
+        "network_lost": int(c["lost_segments"]),
+    }
+
+
+SUMMARY_ROWS = [
+    ("strategy", "strategy", "{}"),
+    ("belt speed (m/s)", "belt_speed_mps", "{:.2f}"),
+    ("simulated / wall (s)", None, None),
+    ("gangue / hit / sorted", None, None),
+    ("sorting performance", "sorting_performance", "{:.4f}"),
+    ("sorting accuracy", "sorting_accuracy", "{:.4f}"),
+    ("coal / ejected", None, None),
+    ("late plans", "late_plans", "{}"),
+    ("blow onset error p50/p99/max (mm)", None, None),
+    ("air used (NL)", "air_nl", "{:.1f}"),
+    ("PLC scans run / on the grid", None, None),
+]
+
+
+def summary(m: dict) -> str:
+    """A readable table of one run's metrics."""
+    def fmt(v, f):
+        return "-" if v is None else f.format(v)
+
+    o = m["blow_onset_error_mm"]
+    special = {
+        "simulated / wall (s)": f"{m['sim_seconds']:.1f} / {m['wall_seconds']:.2f}  ({m['real_time_factor']:.0f}x real time)",
+        "gangue / hit / sorted": f"{m['gangue']} / {m['gangue_hit']} / {m['gangue_sorted']}",
+        "coal / ejected": f"{m['coal']} / {m['coal_ejected']}",
+        "blow onset error p50/p99/max (mm)": f"{fmt(o['p50'], '{:.2f}')} / {fmt(o['p99'], '{:.2f}')} / "
+                                             f"{fmt(o['max'], '{:.2f}')}  (floor {m['blow_onset_floor_mm']:.2f})",
+        "PLC scans run / on the grid": f"{m['plc_scans']} / {m['plc_scans_every']}",
+    }
+    rows = [("scenario", m["scenario"] or "-")]
+    for label, key, f in SUMMARY_ROWS:
+        rows.append((label, special[label] if key is None else fmt(m[key], f)))
+    width = max(len(r[0]) for r in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)

@@ -1,0 +1,137 @@
+"""The PLC: the data block (a bytearray with the real layout), the reference function block of
+`plc_logic` scanning it, and the scan grid.
+
+Fast mode calls the FB only at the scan instants at which something can change, and at each of
+them exactly as a PLC scanning every `plc.scan_s` would: the first scan at or after a host write
+arrives (entries, write_index, heartbeat), the first scan at which the encoder reaches a published
+entry's fire pulse (from the belt's exact count, not an estimate), and the timers the FB reports
+(`next_event_us`: a blow to close, the watchdog). `sim.every_scan` scans every instant instead
+(the brute-force reference). Writes from the network land in the image at the scan that first
+sees them (the PLC's communication slot between scans).
+"""
+from __future__ import annotations
+
+import heapq
+from collections import deque
+from typing import Callable
+
+import simpy
+
+from hil.belt import Belt, ScanGrid
+from hil.valves import ValveBank
+from host.config import Config
+from plc_logic.codec import Codec, FireRecord, wrap_i32
+from plc_logic.function_block import FunctionBlock
+from plc_logic.layout import Layout
+
+
+class SoftPlc:
+    """The PLC of the rig, a SimPy process."""
+
+    def __init__(self, env: simpy.Environment, cfg: Config, belt: Belt, valves: ValveBank):
+        self.env = env
+        self.belt = belt
+        self.grid = ScanGrid(cfg)
+        self.valves = valves
+        self.layout = Layout.from_config(cfg)
+        self.codec = Codec(self.layout)
+        self.image = self.codec.new_image()
+        self.fb = FunctionBlock(self.layout, cfg)
+        self.every_scan = cfg.sim.every_scan
+        self.inbox: deque[tuple[int, int, bytes]] = deque()  # (arrival µs, offset, bytes)
+        self._kick = env.event()
+        self._due: list[tuple[int, int]] = []  # (unwrapped fire pulse, seq) of published entries
+        self._done: set[int] = set()
+        self._due_scan = (None, -1)  # (pulse, its scan) of the earliest due entry
+        self._published = 0
+        self._fire_index = 0
+        self.records: dict[int, tuple[FireRecord, int]] = {}  # seq -> (record, scan µs it was logged)
+        self.on_record: Callable[[FireRecord, int], None] | None = None
+        self.scans = 0
+        self.last_scan = -1
+        self.process = env.process(self.run())
+
+    # -- the network side -------------------------------------------------------------------
+    def deliver(self, at_us: int, offset: int, data: bytes) -> None:
+        """A host write that reaches the PLC at `at_us` (requests arrive in order)."""
+        self.inbox.append((at_us, offset, data))
+        if not self._kick.triggered:
+            self._kick.succeed()
+
+    # -- scheduling ---------------------------------------------------------------------------
+    def next_scan(self) -> int | None:
+        """The next scan instant at which a scan can change anything (None: none scheduled)."""
+        after = max(self.last_scan + 1, self.env.now)
+        grid = self.grid
+        if self.every_scan:
+            return grid.at_or_after(after)
+        best = None
+        if self.inbox:
+            best = grid.at_or_after(max(self.inbox[0][0], after))
+        t = self.fb.next_event_us(0.0)  # closes, watchdog, entries waiting in the ring
+        if t is not None:
+            t = grid.at_or_after(max(t, after))
+            best = t if best is None else min(best, t)
+        due = self._due
+        while due and due[0][1] in self._done:
+            heapq.heappop(due)
+        if due:
+            pulse = due[0][0]
+            cached = self._due_scan
+            if cached[0] == pulse and cached[1] >= after:
+                t = cached[1]
+            else:
+                t = grid.first_at_count(self.belt, pulse, after)
+                self._due_scan = (pulse, t)
+            best = t if best is None else min(best, t)
+        return best
+
+    def run(self):
+        env = self.env
+        first = self.grid.at_or_after(0)  # the first scan after power-on
+        if first > env.now:
+            yield env.timeout(first - env.now)
+        self.scan(first)
+        while True:
+            t = self.next_scan()
+            if t is None:
+                yield self._kick
+            elif t > env.now:
+                yield env.timeout(t - env.now) | self._kick
+            if self._kick.triggered:
+                self._kick = env.event()
+            if t is not None and env.now >= t:
+                self.scan(t)
+
+    # -- one scan -----------------------------------------------------------------------------
+    def scan(self, t_us: int) -> None:
+        image, codec = self.image, self.codec
+        enc = self.belt.count(t_us)
+        inbox = self.inbox
+        if inbox and inbox[0][0] <= t_us:
+            while inbox and inbox[0][0] <= t_us:
+                _, off, data = inbox.popleft()
+                image[off:off + len(data)] = data
+            wi = codec.get(image, "write_index")
+            while self._published != wi:
+                e = codec.ring_entry(image, self._published)
+                pulse = enc + wrap_i32(e.fire_pulse - wrap_i32(enc))
+                heapq.heappush(self._due, (pulse, self._published))
+                self._published = (self._published + 1) & 0xFFFFFFFF
+        events = self.fb.scan(image, t_us, enc)
+        self.scans += 1
+        self.last_scan = t_us
+        if events:
+            self.valves.switch(t_us, events)
+        fb = self.fb
+        while self._fire_index != fb.fire_index:
+            rec = codec.fire_record(image, self._fire_index)
+            self._fire_index = (self._fire_index + 1) & 0xFFFFFFFF
+            self.records[rec.seq] = (rec, t_us)
+            self._done.add(rec.seq)
+            if self.on_record is not None:
+                self.on_record(rec, t_us)
+
+    # -- what the host may read ---------------------------------------------------------------
+    def read(self, name: str) -> int:
+        return self.codec.get(self.image, name)
