@@ -145,6 +145,9 @@ class Downloader:
                                 + " (is the PLC program loaded and running, built from `flexsort plc export` "
                                   "with the same belt.lanes and [plc] capacities?)")
         wi, ri = c.get(buf, "write_index"), c.get(buf, "read_index")
+        if (wi - ri) & M32 > self.layout.ring_capacity:
+            raise DownloadError(f"{self.transport.url}: write_index {wi} - read_index {ri} exceeds the ring capacity "
+                                f"{self.layout.ring_capacity}: the data block is inconsistent (PLC not started?)")
         self.read_index = ri
         self.heartbeat = c.get(buf, "host_heartbeat")
         if self.write_index is None:

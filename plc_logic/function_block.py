@@ -203,8 +203,9 @@ class FunctionBlock:
     def _start(self, image: bytearray, now: int, enc: int) -> None:
         self.codec.write_identity(image)
         c = self.codec
-        self.read_index = c.get(image, "read_index")
-        self.fire_index = c.get(image, "fire_index")
+        for name in ("read_index", "fire_index", "plc_heartbeat", "executed", "late", "overflow", "clamped",
+                     "rejected", "watchdog_trips"):  # an FB (re)started on an image goes on from it
+            setattr(self, name, c.get(image, name))
         self._last_hb = c.get(image, "host_heartbeat")
         self._now_u, self._enc_u = now, enc
         self._hb_u = now

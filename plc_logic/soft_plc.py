@@ -47,7 +47,6 @@ class SoftPlc:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._server = None
-        self._loop: asyncio.AbstractEventLoop | None = None
         self.scans = self.overruns = self.refused = 0
         self.t0 = time.monotonic()
 
@@ -93,34 +92,7 @@ class SoftPlc:
         return PlcUrl(self.url.scheme, self.url.host, port, self.url.params)
 
     def _start_modbus(self) -> PlcUrl:
-        ready = threading.Event()
-        failure: list[BaseException] = []
-        bound: list[int] = []
-
-        def serve() -> None:
-            loop = asyncio.new_event_loop()
-            self._loop = loop
-            try:
-                loop.run_until_complete(self._serve_modbus(ready, bound))
-            except BaseException as e:  # reported to start()
-                failure.append(e)
-                ready.set()
-            finally:
-                loop.close()
-
-        t = threading.Thread(target=serve, name="soft-plc-modbus", daemon=True)
-        t.start()
-        self._threads.append(t)
-        if not ready.wait(10.0):
-            raise OSError(f"{self.url}: the Modbus server did not start")
-        if failure:
-            raise OSError(f"{self.url}: cannot listen: {failure[0]}")
-        port = bound[0] if bound else self.url.port
-        return PlcUrl(self.url.scheme, self.url.host, port, self.url.params)
-
-    async def _serve_modbus(self, ready: threading.Event, bound: list[int]) -> None:
         from pymodbus.constants import ExcCodes
-        from pymodbus.server import ModbusSerialServer, ModbusTcpServer
         from pymodbus.simulator import DataType, SimData, SimDevice
 
         base = int(self.url.get("base"))
@@ -145,21 +117,8 @@ class SoftPlc:
 
         device = SimDevice(id=int(self.url.get("unit")), action=action,
                            simdata=[SimData(address=base, count=nregs, values=0, datatype=DataType.REGISTERS)])
-        if self.url.scheme == "modbus+tcp":
-            server = ModbusTcpServer(device, address=(self.url.host, self.url.port))
-        else:
-            u = self.url
-            server = ModbusSerialServer(device, port=u.host, baudrate=int(u.get("baud")), parity=str(u.get("parity")),
-                                        stopbits=int(u.get("stopbits")), bytesize=int(u.get("bytesize")))
-        self._server = server
-        await server.serve_forever(background=True)
-        transport = getattr(server, "transport", None)
-        if transport is not None and hasattr(transport, "sockets") and transport.sockets:
-            bound.append(transport.sockets[0].getsockname()[1])
-        ready.set()
-        while not self._stop.is_set():
-            await asyncio.sleep(0.05)
-        await server.shutdown()
+        self._server = ModbusServerThread(device, self.url)
+        return self._server.start()
 
     # --- scanning -----------------------------------------------------------------------------
     def scan_once(self, t: float) -> None:
@@ -216,7 +175,7 @@ class SoftPlc:
         for t in self._threads:
             if t is not threading.current_thread():
                 t.join(timeout=5.0)
-        if self.url.scheme == "s7" and self._server is not None:
+        if self._server is not None:
             self._server.stop()
         self._server = None
 
@@ -226,3 +185,60 @@ class SoftPlc:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+class ModbusServerThread:
+    """pymodbus's server (TCP or RTU, by the URL) for one SimDevice, in a thread with its own
+    event loop. `start()` returns the URL it listens on (the real port when 0 was asked)."""
+
+    def __init__(self, device, url: PlcUrl):  # noqa: ANN001
+        self.device, self.url = device, url
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> PlcUrl:
+        ready = threading.Event()
+        failure: list[BaseException] = []
+        bound: list[int] = []
+
+        def serve() -> None:
+            loop = asyncio.new_event_loop()
+            try:
+                loop.run_until_complete(self._serve(ready, bound))
+            except BaseException as e:  # reported by start()
+                failure.append(e)
+                ready.set()
+            finally:
+                loop.close()
+
+        self._thread = threading.Thread(target=serve, name="modbus-server", daemon=True)
+        self._thread.start()
+        if not ready.wait(10.0):
+            raise OSError(f"{self.url}: the Modbus server did not start")
+        if failure:
+            raise OSError(f"{self.url}: cannot listen: {failure[0]}")
+        return PlcUrl(self.url.scheme, self.url.host, bound[0] if bound else self.url.port, self.url.params)
+
+    async def _serve(self, ready: threading.Event, bound: list[int]) -> None:
+        from pymodbus.server import ModbusSerialServer, ModbusTcpServer
+
+        u = self.url
+        if u.scheme == "modbus+tcp":
+            server = ModbusTcpServer(self.device, address=(u.host, u.port))
+        else:
+            server = ModbusSerialServer(self.device, port=u.host, baudrate=int(u.get("baud")),
+                                        parity=str(u.get("parity")), stopbits=int(u.get("stopbits")),
+                                        bytesize=int(u.get("bytesize")))
+        await server.serve_forever(background=True)
+        sockets = getattr(getattr(server, "transport", None), "sockets", None)
+        if sockets:
+            bound.append(sockets[0].getsockname()[1])
+        ready.set()
+        while not self._stop.is_set():
+            await asyncio.sleep(0.02)
+        await server.shutdown()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
