@@ -193,13 +193,50 @@ def frame_heights(cam: DepthCamera, frame: object, plane: np.ndarray | float,
     return z, n_bad
 
 
+def _pool2(a: np.ndarray, how: str) -> np.ndarray:
+    """2x2 blocks of `a` (odd edges padded with 0/False): "any", "all", "sum" or "max"."""
+    r, c = a.shape
+    if r % 2 or c % 2:  # (np.pad is slow on small arrays)
+        b = np.zeros((r + r % 2, c + c % 2), dtype=a.dtype)
+        b[:r, :c] = a
+        a = b
+    q = (a[0::2, 0::2], a[1::2, 0::2], a[0::2, 1::2], a[1::2, 1::2])
+    if how == "any":
+        return q[0] | q[1] | q[2] | q[3]
+    if how == "all":
+        return q[0] & q[1] & q[2] & q[3]
+    if how == "max":
+        return np.maximum(np.maximum(q[0], q[1]), np.maximum(q[2], q[3]))
+    return q[0] + q[1] + q[2] + q[3]
+
+
 def _smoothed_heights(z: np.ndarray, m: np.ndarray) -> np.ndarray:
-    """The 3x3 mean height at each pixel of mask `m`, over the mask's own pixels only (so a
-    neighbour's wall does not bleed into a piece's height)."""
+    """Heights of a piece with the noise averaged down: the means of its 2x2 pixel blocks that
+    lie wholly on the piece (so a neighbour's wall does not bleed in); its pixels if it has
+    too few whole blocks."""
+    full = _pool2(m, "all")
+    if np.count_nonzero(full) < 8:
+        return z[m]
+    return _pool2(np.where(m, z, np.float32(0)), "sum")[full] * np.float32(0.25)
+
+
+ELLIPSE_FILL = 0.975  # a blob at least this ellipse-like is taken for one piece without a peak search
+
+
+def _ellipse_fill(m: np.ndarray, area: int) -> float:
+    """Area of a blob over the area of the ellipse with its second moments (1 for an ellipse,
+    ~0.955 for a rectangle, ~0.9 for two touching pieces): the cheap test for one piece."""
     w = m.astype(np.float32)
-    num = ndimage.uniform_filter(np.where(m, z, np.float32(0)), size=3, mode="constant")
-    den = ndimage.uniform_filter(w, size=3, mode="constant")
-    return num[m] / den[m]
+    r = np.arange(m.shape[0], dtype=np.float64)
+    c = np.arange(m.shape[1], dtype=np.float64)
+    rows, cols = w.sum(axis=1, dtype=np.float64), w.sum(axis=0, dtype=np.float64)
+    n = rows.sum()
+    mr, mc = r @ rows / n, c @ cols / n
+    srr = (r * r) @ rows / n - mr * mr
+    scc = (c * c) @ cols / n - mc * mc
+    src = r @ (w @ c.astype(np.float32)).astype(np.float64) / n - mr * mc
+    det = srr * scc - src * src + 1.0 / 144  # + pixel-size term: (1/12)² for a pixel's own spread
+    return float(area / (4 * np.pi * np.sqrt(max(det, 1e-12))))
 
 
 def _crop(sl: tuple[slice, slice], m: np.ndarray) -> tuple[tuple[slice, slice], np.ndarray]:
@@ -267,10 +304,9 @@ class DepthSegmenter:
             valid[:n_keep] = self._valid[i0:i0 + n_keep]
             self._buf, self._valid = buf, valid
         else:
-            self._buf[:n_keep] = self._buf[i0:i0 + n_keep].copy()
-            self._valid[:n_keep] = self._valid[i0:i0 + n_keep].copy()
-            self._buf[n_keep:] = 0
-            self._valid[n_keep:] = True
+            self._buf[:n_keep] = self._buf[i0:i0 + n_keep]  # (numpy buffers overlapping copies)
+            self._valid[:n_keep] = self._valid[i0:i0 + n_keep]
+            # rows past n_keep are written (frame rows or gap fill) before they are read
         self._base = keep_from
 
     def feed(self, frame: object, encoder: int, frame_no: int | None = None) -> list[DepthPiece]:
@@ -309,6 +345,7 @@ class DepthSegmenter:
         b = self._base
         if self._hi + 1 < new_lo:  # a small gap: repeat the last row
             self._buf[self._hi + 1 - b:new_lo - b] = self._buf[self._hi - b]
+            self._valid[self._hi + 1 - b:new_lo - b] = True
         # canonical row i is belt row top − i: store reversed
         self._buf[new_lo - b:top + 1 - b] = z[::-1]
         self._valid[new_lo - b:top + 1 - b] = True
@@ -322,6 +359,24 @@ class DepthSegmenter:
         return self._segment(self._last_encoder or 0, self.stats.frames - 1, final="edge-cut")
 
     # -- segmentation -----------------------------------------------------------------
+    def _blobs(self, mask: np.ndarray) -> list[tuple[tuple[slice, slice], np.ndarray]]:
+        """Connected blobs of `mask` as (slice, mask in the slice), 8-connected.
+
+        Labelling runs on a 2x2-pooled mask (a quarter of the pixels: label and find_objects
+        are the fixed cost of every frame); each coarse blob is then labelled at full
+        resolution inside its own small slice."""
+        rows, cols = mask.shape
+        coarse = _pool2(mask, "any")
+        clab, n = ndimage.label(coarse, structure=_EIGHT)
+        out: list[tuple[tuple[slice, slice], np.ndarray]] = []
+        for i, csl in enumerate(ndimage.find_objects(clab), start=1):
+            fsl = (slice(2 * csl[0].start, min(2 * csl[0].stop, rows)),
+                   slice(2 * csl[1].start, min(2 * csl[1].stop, cols)))
+            mine = np.repeat(np.repeat(clab[csl] == i, 2, axis=0), 2, axis=1)
+            fm = mask[fsl] & mine[:fsl[0].stop - fsl[0].start, :fsl[1].stop - fsl[1].start]
+            out.append(_crop(fsl, fm))  # pixels 2 apart or closer count as one blob
+        return out
+
     def _segment(self, encoder: int, frame_no: int, final: str | None) -> list[DepthPiece]:
         """Segment the live rows. A blob on the newest row is carried to the next frame unless
         `final` (then it is measured and flagged `final`); of a carried blob that splits into
@@ -329,43 +384,36 @@ class DepthSegmenter:
         b, start, hi = self._base, self._start, self._hi
         region = self._buf[start - b:hi + 1 - b]
         rows = len(region)
-        mask = region > self.cam.min_height_m
-        lab, n = ndimage.label(mask, structure=_EIGHT)
-        if n == 0:
-            self._start = hi + 1
-            return []
-        objs = ndimage.find_objects(lab)
-        areas = np.bincount(lab.ravel(), minlength=n + 1)
-        on_top = np.zeros(n + 1, dtype=bool)
-        if final is None:
-            top_labels = np.unique(lab[-1])
-            on_top[top_labels[top_labels > 0]] = True
+        blobs = self._blobs(region > self.cam.min_height_m)
         carry_from = rows  # first region row still carried
         pieces: list[DepthPiece] = []
-        for i in range(1, n + 1):
-            sl = objs[i - 1]
-            if areas[i] < self.p.min_area_px:
-                if on_top[i]:
+        finished: list[tuple[tuple[slice, slice], np.ndarray]] = []  # to clear from the mosaic
+        min_area = self.p.min_area_px
+        for sl, m in blobs:
+            on_top = final is None and sl[0].stop == rows and bool(m[-1].any())
+            area = int(np.count_nonzero(m))
+            if area < min_area:
+                if on_top:
                     carry_from = min(carry_from, sl[0].start)
                 else:
                     self.stats.specks += 1
+                    finished.append((sl, m))
                 continue
             flags: list[str] = []
-            if on_top[i] and rows - sl[0].start > self.p.max_rows:  # never ends: measure it now
-                on_top[i] = False
+            if on_top and rows - sl[0].start > self.p.max_rows:  # never ends: measure it now
+                on_top = False
                 self.stats.overlong += 1
                 flags.append("overlong")
             if final is not None and sl[0].stop == rows:
                 flags.append(final)
-            m = lab[sl] == i
-            if on_top[i] and areas[i] < 2 * self.p.min_area_px:
+            if on_top and area < 2 * min_area:
                 carry_from = min(carry_from, sl[0].start)
                 continue
-            parts, ws = self._split(region, sl, m)
+            parts, ws = self._split(region, sl, m, area)
             if len(parts) > 1:
                 flags.append("split")
-            big = [pt for pt in parts if np.count_nonzero(pt[1]) >= self.p.min_area_px]
-            if on_top[i]:
+            big = [pt for pt in parts if np.count_nonzero(pt[1]) >= min_area]
+            if on_top:
                 done = [pt for pt in big if pt[0][0].stop < rows]
                 if not done:
                     carry_from = min(carry_from, sl[0].start)
@@ -381,35 +429,34 @@ class DepthSegmenter:
                 carry_rows = np.flatnonzero(carry.any(axis=1))
                 if len(carry_rows):
                     carry_from = min(carry_from, sl[0].start + int(carry_rows[0]))
+                finished.append((sl, m & ~carry))
             else:
                 done = big
+                finished.append((sl, m))
             self.stats.specks += len(parts) - len(big)
             if len(done) > 1 or (len(done) == 1 and len(parts) > 1):
                 self.stats.splits += 1
             for psl, pm, _ in done:
                 pieces.append(self._piece(psl, pm, _smoothed_heights(region[psl], pm), start,
                                           encoder, frame_no, flags))
-            if on_top[i]:
-                region[sl][m & ~carry] = 0
         # forget everything below the carried rows; clear finished blobs above them
-        if carry_from < rows:
-            sub = lab[carry_from:]
-            region[carry_from:][(sub > 0) & ~on_top[sub]] = 0
+        for sl, m in finished:
+            if sl[0].stop > carry_from:
+                region[sl][m] = 0
         self._start = start + carry_from
         self.stats.pieces += len(pieces)
         return pieces
 
-    def _split(self, region: np.ndarray, sl: tuple[slice, slice], m: np.ndarray
+    def _split(self, region: np.ndarray, sl: tuple[slice, slice], m: np.ndarray, area: int
                ) -> tuple[list[tuple[tuple[slice, slice], np.ndarray, int]], np.ndarray]:
         """The pieces of one blob as (region slice, mask, flood label) — several when it holds
         several height peaks (any size: the caller drops specks), else the blob itself — and
         the flood labels over the blob's slice."""
         whole = [(sl, m, 1)], m.astype(np.int32)
-        z = np.where(m, region[sl], np.float32(0))
-        if np.count_nonzero(m) < 2 * self.p.min_area_px:
+        if area < 2 * self.p.min_area_px or _ellipse_fill(m, area) > ELLIPSE_FILL:
             return whole
-        zs = ndimage.uniform_filter(z, size=3, mode="constant")
-        peaks = self._peaks(zs, m)
+        z = np.where(m, region[sl], np.float32(0))
+        peaks = self._peaks(z, m)
         if len(peaks) < 2:
             return whole
         ws = self._watershed(z, m, peaks)
@@ -452,44 +499,61 @@ class DepthSegmenter:
             area_m2=float(m.sum()) * cam.pixel_along_m * cam.pixel_across_m,
             encoder=encoder, frame=frame_no, flags=tuple(fl))
 
-    def _peaks(self, zs: np.ndarray, m: np.ndarray) -> list[tuple[int, int]]:
-        """Height peaks of a blob that stand at least split_depth above the saddle to any higher one."""
-        w = self.p.peak_window_px
-        zmax = ndimage.maximum_filter(zs, size=w, mode="constant")
-        cand = (zs == zmax) & m & (zs > self.cam.min_height_m + self.p.split_depth_m)
+    def _peaks(self, z: np.ndarray, m: np.ndarray) -> list[tuple[int, int]]:
+        """Height peaks of a blob that stand at least split_depth above the saddle to any higher
+        one. Searched on 2x2 block means (a quarter of the pixels, a quarter of the noise);
+        each peak is returned as its block's highest pixel."""
+        mq = _pool2(m, "any")
+        cnt = _pool2(m.astype(np.float32), "sum")
+        zq = np.where(mq, _pool2(z, "sum") / np.maximum(cnt, 1), np.float32(0))
+        w = max(3, self.p.peak_window_px // 2 | 1)
+        zmax = ndimage.maximum_filter(zq, size=w, mode="constant")
+        cand = (zq == zmax) & mq & (zq > self.cam.min_height_m + self.p.split_depth_m)
         clab, nc = ndimage.label(cand, structure=_EIGHT)
         if nc <= 1:
-            return [(0, 0)] * nc
-        pos = ndimage.maximum_position(zs, clab, np.arange(1, nc + 1))
-        pos = sorted(pos, key=lambda p: -zs[p])
+            return []
+        flat = np.flatnonzero(clab)
+        _, first = np.unique(clab.ravel()[flat], return_index=True)  # one pixel per plateau
+        rr, cc = np.unravel_index(flat[first], zq.shape)
+        order = np.argsort(-zq[rr, cc], kind="stable")
+        pos = [(int(rr[k]), int(cc[k])) for k in order]
         kept: list[tuple[int, int]] = [pos[0]]
         depth = self.p.split_depth_m
-        t = np.linspace(0.0, 1.0, 2 * w + 2)
-        for p in pos[1:]:
-            zp = zs[p]
+        for k, p in enumerate(pos[1:], start=1):
+            zp = zq[p]
             level = zp - depth
-            higher = np.array(pos[:pos.index(p)], dtype=float)
-            # cheap: a straight path to a higher peak that never drops below the level
-            rr = np.rint(higher[:, 0:1] + (p[0] - higher[:, 0:1]) * t).astype(int)
-            cc = np.rint(higher[:, 1:2] + (p[1] - higher[:, 1:2]) * t).astype(int)
-            if np.any(zs[rr, cc].min(axis=1) > level):
+            higher = np.array(pos[:k], dtype=float)
+            # cheap: a straight path (sampled every pixel) to a higher peak that stays above the level
+            n_t = int(np.ceil(np.abs(higher - p).max())) + 2
+            t = np.linspace(0.0, 1.0, n_t)
+            lr = np.rint(higher[:, 0:1] + (p[0] - higher[:, 0:1]) * t).astype(int)
+            lc = np.rint(higher[:, 1:2] + (p[1] - higher[:, 1:2]) * t).astype(int)
+            if np.any(zq[lr, lc].min(axis=1) > level):
                 continue
-            comp, _ = ndimage.label((zs > level) & m, structure=_EIGHT)
-            if zs[comp == comp[p]].max() > zp:
+            comp, _ = ndimage.label((zq > level) & mq, structure=_EIGHT)
+            if zq[comp == comp[p]].max() > zp:
                 continue
             kept.append(p)
-        return kept
+        if len(kept) < 2:
+            return []
+        out = []
+        for r, c in kept:  # the highest pixel of the block
+            blk = np.where(m[2 * r:2 * r + 2, 2 * c:2 * c + 2], z[2 * r:2 * r + 2, 2 * c:2 * c + 2], -np.inf)
+            i, j = np.unravel_index(int(np.argmax(blk)), blk.shape)
+            out.append((2 * r + int(i), 2 * c + int(j)))
+        return out
 
     def _watershed(self, z: np.ndarray, m: np.ndarray, peaks: list[tuple[int, int]]) -> np.ndarray:
         """Marker watershed on the (unsmoothed) heights: smoothing would blur the walls at the
         pieces' rims into low paths along which one flood could claim a neighbour's rim. A part
         of a region not connected to its marker is dropped (0)."""
         top = float(z.max())
-        inv = np.where(m, (top - z) / top * 60000.0, 65535.0).astype(np.uint16)
+        # 8-bit levels (~1 mm for a 0.25 m piece): watershed_ift's cost grows with the levels
+        inv = np.where(m, (top - z) * (250.0 / top), 255.0).astype(np.uint8)
         markers = np.zeros(z.shape, dtype=np.int32)
         for j, p in enumerate(peaks, start=1):
             markers[p] = j
-        ws = ndimage.watershed_ift(inv, markers, structure=_EIGHT)
+        ws = ndimage.watershed_ift(inv, markers)  # 4-connected: half the cost of 8
         ws[~m] = 0
         for j, p in enumerate(peaks, start=1):
             comp, nc = ndimage.label(ws == j, structure=_EIGHT)

@@ -305,6 +305,39 @@ def make_scene(cfg: Config, n: int = 200, touching: float = 0.5, gangue_fraction
     return Scene(pieces, nir, encs, cfg, touching_ids)
 
 
+def pack_pieces(cfg: Config, n: int, x_range: tuple[float, float], touching: float = 0.3,
+                seed: int = 0, sizes: tuple[float, float] = (0.05, 0.20), gangue_fraction: float = 0.5,
+                gap_m: float = 0.006, id_prefix: str = "p") -> list[TruthPiece]:
+    """`n` pieces scattered over the belt between x_range (at encoder 0) and across the depth
+    view, none overlapping; a share `touching` of them placed touching an earlier one."""
+    rng = np.random.default_rng(seed)
+    cam = DepthCamera.from_config(cfg)
+    y_lo = cam.across_origin_m + 0.005
+    y_hi = cam.across_origin_m + cam.cols * cam.pixel_across_m - 0.005
+    placed: list[TruthPiece] = []
+    tries = 0
+    while len(placed) < n and tries < 200 * n:
+        tries += 1
+        cls = "gangue" if rng.random() < gangue_fraction else "coal"
+        q = random_piece(rng, f"{id_prefix}{len(placed)}", cls, sizes)
+        if placed and rng.random() < touching:
+            anchor = placed[int(rng.integers(len(placed)))]
+            dx, dy = touching_offset(anchor, q, rng.uniform(0, 2 * math.pi), overlap_m=rng.uniform(0.0, 0.001))
+            x, y = anchor.x0_m + dx, anchor.y_m + dy
+            others = [o for o in placed if o is not anchor]
+            margin = 0.0005
+        else:
+            x, y = rng.uniform(*x_range), rng.uniform(y_lo, y_hi)
+            others, margin = placed, gap_m
+        if not (x_range[0] <= x <= x_range[1] and y_lo + q.box_b_m / 2 < y < y_hi - q.box_b_m / 2):
+            continue
+        if any(abs(o.x0_m - x) < 0.25 and abs(o.y_m - y) < 0.25 and _overlaps(q, x, y, o, o.x0_m, o.y_m, margin)
+               for o in others):
+            continue
+        placed.append(TruthPiece(q.id, cls, x, y, q.a_m, q.b_m, q.h_m, q.yaw_rad))
+    return placed
+
+
 def save_frame(path: str | Path, frame: np.ndarray) -> None:
     """Write a frame as .npy, or as a 16-bit PNG (uint16 counts) for a .png path."""
     path = Path(path)
