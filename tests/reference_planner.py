@@ -88,7 +88,9 @@ class RefLine:
         return self.k1 * self.x0(h) + self.k2 * self.xq(h, m, force, t) + self.b1
 
     # -- the plan of one gangue ------------------------------------------------------------
-    def plan(self, a: float, b: float, h: float, x_m: float, encoder: int) -> dict:
+    def plan(self, a: float, b: float, h: float, x_m: float, encoder: int, steps: int = 400) -> dict:
+        """The plan of one gangue. The blow time is the first that reaches the target, looked for
+        on `steps` brackets up to the longest blow (steps=1: one brentq over the whole range)."""
         q = min(a, b) / h
         if q > 1.3:
             post, n = "flat", a / b
@@ -116,7 +118,6 @@ class RefLine:
 
         # the first blow time that reaches the target, looked for up to the longest blow
         t_star = None
-        steps = 400
         prev = 0.0
         for k in range(1, steps + 1):
             t = self.t_max * k / steps
@@ -165,8 +166,8 @@ def port_mask(rows: int, cols: int, vertical: int, horizontal: int) -> int:
     return sum(1 << bit for bit in taken + rest)
 
 
-def plan_line(line: RefLine, raw: str, lanes: int, max_size: float) -> str:
-    """One JSON detection line → one JSON out line, the straightforward way (no port mask)."""
+def plan_line(line: RefLine, raw: str, lanes: int, max_size: float, steps: int = 1) -> str:
+    """One JSON detection line → one JSON out line, the straightforward way."""
     try:
         obj = json.loads(raw)
     except ValueError as e:
@@ -183,7 +184,7 @@ def plan_line(line: RefLine, raw: str, lanes: int, max_size: float) -> str:
         if not all(0 < v <= max_size for v in (a, b, h)) or not math.isfinite(x):
             raise ValueError("bad size")
         out = {"id": obj["id"], "lane": lane}
-        out.update(line.plan(a, b, h, x, int(obj["encoder"])))
+        out.update(line.plan(a, b, h, x, int(obj["encoder"]), steps))
         return json.dumps(out)
     except (ValueError, KeyError, TypeError) as e:
         return json.dumps({"id": obj.get("id") if isinstance(obj, dict) else None, "line": 0,

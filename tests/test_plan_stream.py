@@ -1,0 +1,126 @@
+"""host.plan_stream in process: the fast path writes exactly what the careful per-line path and
+json.dumps would write, on ordinary and on odd lines."""
+from __future__ import annotations
+
+import json
+import random
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from host import plan_stream
+from host.config import load_config
+from host.plan_stream import LinePlanner, _float_texts, _ids_json, _int_texts, read_batches
+from host.planner import Planner
+from test_plan_cli import BAD_LINES, detection
+
+CFG = load_config(None, ["geometry.target_m=0.52"])  # some tall pieces are unplannable
+
+ODD = [bad for bad, _, _ in BAD_LINES] + [
+    detection(id=[1, 2]), detection(id={"a": 1}), detection(id=None), detection(id=1.5),
+    detection(id=True), detection(id="é ü \" \\ \n"), detection(id=2 ** 70), detection(id=-3),
+    detection(encoder=2.0 ** 40), detection(lane=2.0), detection(a_m=1), detection(x_m=3),
+    detection(x_m=-0.0), detection(encoder=2 ** 63), detection(encoder=-2 ** 63),
+    detection(encoder=2 ** 63 - 1), detection(lane=10 ** 30), detection(h_m=0.25, a_m=0.25, b_m=0.25),
+    " " + detection(id="leading blank"), detection(id="trailing") + "  \r", "\ufeff" + detection(id="bom"),
+    '{"id": 5, "class": "coal", "lane": 1.0}', '{"id": "c", "class": "coal", "lane": true}',
+    '{"id": 1, "class": "gangue", "encoder": 1, "lane": 0, "x_m": 0, "a_m": 0.1, "b_m": 0.1, "h_m": 0.1, "id": 2}',
+    '{"id": "dup", "class": "gangue", "class": "coal", "lane": 0}', "{}", "null", "", "   ",
+    '{"id":1}{"id":2}', '{"id": 9, "class": "gangue", "encoder": 1, "lane": 0, "x_m": '
+    + "9" * 400 + ', "a_m": 0.1, "b_m": 0.1, "h_m": 0.1}',
+]
+
+
+def corpus(n: int, seed: int) -> list[bytes]:
+    rng = random.Random(seed)
+    lines = []
+    for k in range(n):
+        r = rng.random()
+        if r < 0.2:
+            lines.append(json.dumps({"id": f"c{k}", "class": "coal", "lane": rng.randrange(4)}))
+        elif r < 0.3:
+            lines.append(rng.choice(ODD))
+        else:
+            lines.append(detection(id=k if r < 0.6 else f"g{k}", lane=rng.randrange(4),
+                                   encoder=rng.randrange(-2 ** 40, 2 ** 40), x_m=rng.uniform(-0.2, 0.2),
+                                   a_m=rng.uniform(0.02, 0.3), b_m=rng.uniform(0.02, 0.3),
+                                   h_m=rng.choice([rng.uniform(0.02, 0.3), 0.05])))
+    return [line.encode() for line in lines]
+
+
+def run(lines: list[bytes], fast: bool, chunk: int) -> list[str]:
+    lp = LinePlanner(Planner(CFG), fast=fast)
+    out = []
+    for k in range(0, len(lines), chunk):
+        out += lp.plan_lines(lines[k:k + chunk])
+    return out
+
+
+@pytest.mark.parametrize("chunk", [1, 13, 5000])
+def test_fast_path_output_is_the_careful_paths(chunk):
+    lines = corpus(3000, seed=chunk)
+    fast, careful = run(lines, True, chunk), run(lines, False, chunk)
+    assert len(fast) == len(careful) == sum(1 for x in lines if x.strip())
+    for a, b in zip(fast, careful):
+        assert a == b
+    for line in fast:  # every line is what json.dumps writes for its values
+        assert json.dumps(json.loads(line)) == line
+
+
+def test_careful_path_is_json_dumps_of_the_record():
+    # the reference formatting: {"id", "lane"} + Plans.record(k), by json.dumps
+    lp = LinePlanner(Planner(CFG))
+    lines = [detection(id=f"p{k}", a_m=0.05 + k * 0.01) for k in range(20)]
+    out = lp.plan_lines([x.encode() for x in lines])
+    a = np.array([0.05 + k * 0.01 for k in range(20)])
+    n = len(a)
+    plans = Planner(CFG).plan(a, np.full(n, 0.12), np.full(n, 0.08), np.full(n, 0.02),
+                              np.full(n, 1000, dtype=np.int64))
+    for k in range(n):
+        rec = {"id": f"p{k}", "lane": 1}
+        rec.update(plans.record(k))
+        assert out[k] == json.dumps(rec)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(allow_nan=False, allow_infinity=False), max_size=30))
+def test_float_texts_are_repr(values):
+    assert _float_texts(np.array(values, dtype=float)) == [repr(v) for v in values]
+
+
+def test_float_texts_across_magnitudes():
+    rng = np.random.default_rng(0)
+    v = rng.standard_normal(20000) * 10.0 ** rng.integers(-12, 22, 20000)
+    v = np.concatenate([v, [0.0, -0.0, 1e-4, 9.999999999999999e-05, 1e15, 999999999999999.9, 1e16, 5e-324]])
+    assert _float_texts(v) == [repr(x) for x in v.tolist()]
+
+
+def test_int_and_id_texts_are_json():
+    ints = [0, -1, 2 ** 63 - 1, -2 ** 63, 2 ** 64 + 5, 17]
+    assert _int_texts(ints) == [json.dumps(i) for i in ints]
+    for ids in (["a", "é", "\u2028", "q\"uote"], [1, 2, -3], [1, "a", None, 1.5, True, [1]]):
+        assert _ids_json(ids) == [json.dumps(i) for i in ids]
+
+
+def test_without_orjson_the_output_is_the_same(monkeypatch):
+    lines = corpus(800, seed=9)
+    with_orjson = run(lines, True, 300)
+    monkeypatch.setattr(plan_stream, "orjson", None)
+    assert run(lines, True, 300) == with_orjson
+
+
+def test_line_numbers_continue_across_batches():
+    lp = LinePlanner(Planner(CFG))
+    lp.plan_lines([b"{bad", b""])
+    out = lp.plan_lines([b"[1]"])
+    assert json.loads(out[0])["line"] == 3
+
+
+def test_read_batches_yields_complete_lines(tmp_path):
+    p = tmp_path / "x"
+    p.write_bytes(b"a\nbb\n\nccc")
+    with open(p, "rb") as f:
+        got = [line for batch in read_batches(f, chunk=3) for line in batch]
+    assert got == [b"a", b"bb", b"", b"ccc"]
