@@ -78,19 +78,28 @@ BAD_LINES = [
 ]
 
 
-@pytest.mark.parametrize("bad,has_id,words", BAD_LINES,
-                         ids=[f"bad{k}" for k in range(len(BAD_LINES))])
-def test_bad_line_gets_an_error_and_the_next_line_is_planned(bad, has_id, words):
-    out = plan_lines([detection(id="before"), bad, detection(id="after")])
-    assert len(out) == 3
-    assert out[0]["id"] == "before" and "error" not in out[0]
-    err = out[1]
-    assert err["line"] == 2
+@pytest.fixture(scope="module")
+def bad_stream() -> list[dict]:
+    """One `flexsort plan` run over: good, bad0, good, bad1, good, ... (each bad line between
+    two good ones)."""
+    lines = [detection(id="first")]
+    for k, (bad, _, _) in enumerate(BAD_LINES):
+        lines += [bad, detection(id=f"after{k}")]
+    return plan_lines(lines)
+
+
+@pytest.mark.parametrize("k", range(len(BAD_LINES)), ids=[f"bad{k}" for k in range(len(BAD_LINES))])
+def test_bad_line_gets_an_error_and_the_next_line_is_planned(bad_stream, k):
+    _, has_id, words = BAD_LINES[k]
+    assert len(bad_stream) == 1 + 2 * len(BAD_LINES)
+    before, err, after = bad_stream[2 * k: 2 * k + 3]
+    assert "error" not in before
+    assert err["line"] == 2 * k + 2
     assert ("id" in err) == has_id
     assert set(err) == ({"id", "line", "error"} if has_id else {"line", "error"})
     for w in words:
         assert w in err["error"], (w, err["error"])
-    assert out[2]["id"] == "after" and list(out[2]) == PLAN_FIELDS
+    assert after["id"] == f"after{k}" and list(after) == PLAN_FIELDS
 
 
 def test_invalid_utf8_line_is_an_error(tmp_path):

@@ -19,7 +19,7 @@ def random_line(rng: np.random.Generator, v0: float, fixed_angle: bool):
     sets = [f"belt.speed_mps={v0}", "geometry.target_m=3.0",
             f"nozzles.pressure_pa={rng.uniform(2e5, 8e5)}",
             f"nozzles.bore_m={rng.uniform(0.003, 0.008)}",
-            f"nozzles.max_ports={rng.integers(12, 25)}",
+            f"nozzles.max_ports={rng.integers(4, 25)}",
             f"nozzles.min_blow_s={rng.uniform(0.002, 0.01)}",
             f"nozzles.max_blow_s={rng.uniform(0.03, 0.15)}",
             f"nozzles.default_blow_s={rng.uniform(0.01, 0.03)}",
