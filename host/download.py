@@ -16,6 +16,7 @@ seq: entries the PLC already has (write_index past them) are not sent again, the
 """
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections import deque
@@ -346,3 +347,48 @@ class Downloader:
         seqs = [self.submit(*p) for p in plans]
         self.publish()
         return seqs
+
+
+class PlanLines:
+    """`flexsort plan` lines → (lane, fire_pulse, port_mask, duration_us, id) for `submit`.
+    Coal lines are counted and skipped; error and bad lines are skipped with a note."""
+
+    def __init__(self, lanes: int, note: Callable[[str], None], numbered: bool = True):
+        self.lanes, self.note, self.numbered = lanes, note, numbered
+        self.line_no = 0
+        self.coal = self.errors = self.bad = 0
+
+    def _say(self, msg: str) -> None:
+        self.note(f"line {self.line_no}: {msg}" if self.numbered else msg)
+
+    def parse(self, lines: Iterable[bytes | str]) -> list[tuple[int, int, int, int, Any]]:
+        out = []
+        for raw in lines:
+            self.line_no += 1
+            if not raw.strip():
+                continue
+            try:
+                rec = json.loads(raw)
+                if not isinstance(rec, dict):
+                    raise BadPlan("not a JSON object")
+            except (ValueError, RecursionError) as e:
+                self.bad += 1
+                self._say(f"skipped: {e}")
+                continue
+            if "error" in rec:
+                self.errors += 1
+                where = f", line {rec['line']}" if "line" in rec else ""
+                self._say(f"skipped an error line (id {rec.get('id')!r}{where}): {rec['error']}")
+                continue
+            if rec.get("class") == "coal":
+                self.coal += 1
+                continue
+            try:
+                out.append(entry_fields(rec, self.lanes) + (rec.get("id"),))
+            except BadPlan as e:
+                self.bad += 1
+                self._say(f"skipped (id {rec.get('id')!r}): {e}")
+        return out
+
+    def summary(self) -> str:
+        return f"skipped {self.coal} coal, {self.errors} error and {self.bad} bad lines"

@@ -81,11 +81,13 @@ class BareS7:
         return list(struct.unpack(f">{v['count']}I", self.c.db_read(self.db, v["offset"], 4 * v["count"])))
 
 
-def detections(encoder: int, lead_s: float) -> list[dict]:
-    """Gangue (and one coal) lines whose plans fire about `lead_s` after `encoder`."""
+def detections(encoder, lead_s: float) -> list[dict]:
+    """Gangue (and one coal) lines whose plans fire about `lead_s` after `encoder` (a count, or a
+    function giving it, called as late as possible)."""
     probe = {"id": "probe", "class": "gangue", "encoder": 0, "lane": 0, "x_m": 0.0,
              "a_m": 0.1, "b_m": 0.1, "h_m": 0.08}
     lead0 = json.loads(flexsort("plan", "-", stdin=json.dumps(probe) + "\n").stdout)["fire_pulse"]
+    encoder = encoder() if callable(encoder) else encoder
     x_m = (lead0 - lead_s * RATE) / CFG.encoder.pulses_per_m
     sizes = [(0.10, 0.12, 0.08), (0.15, 0.09, 0.12), (0.07, 0.08, 0.05), (0.12, 0.12, 0.14)]
     dets = [{"id": f"g{k}", "class": "gangue", "encoder": encoder, "lane": k % LAYOUT.lanes,
@@ -98,7 +100,7 @@ def detections(encoder: int, lead_s: float) -> list[dict]:
 def test_host_to_s7_to_emulator_fires_each_blow_at_its_planned_pulse():
     with emulator("s7://127.0.0.1:0?db=100") as em:
         bare = BareS7(em["url"])
-        dets = detections(bare.get("encoder"), lead_s=2.5)  # room for two CLI start-ups
+        dets = detections(lambda: bare.get("encoder"), lead_s=2.0)  # room for two CLI start-ups
         plan = flexsort("plan", "-", stdin="".join(json.dumps(d) + "\n" for d in dets))
         plans = [json.loads(line) for line in plan.stdout.splitlines()]
         proc = flexsort("plc", "download", "--plc", em["url"], "--wait", "-", stdin=plan.stdout, timeout=30)

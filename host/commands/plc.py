@@ -3,16 +3,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import queue
 import signal
 import sys
 import threading
 from pathlib import Path
-from typing import IO, Any, Callable, Iterator
+from typing import IO, Any, Callable
 
 from host.cli import UsageError, add_config_args, config_from_args
 from host.config import Config
-from host.download import BadPlan, Downloader, DownloadError, entry_fields, record_json
+from host.download import Downloader, DownloadError, PlanLines, record_json
+from host.line_feed import LineFeed
 from host.transport import TransportError, UrlError, open_transport, parse_url
 from plc_logic.layout import Layout
 
@@ -76,7 +76,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def note(command: str) -> Callable[[str], None]:
     def emit(msg: str) -> None:
-        print(f"flexsort: plc {command}: {msg}", file=sys.stderr, flush=True)
+        print(f"flexsort: {command}: {msg}", file=sys.stderr, flush=True)
 
     return emit
 
@@ -135,82 +135,11 @@ def _open(path: str) -> IO[bytes]:
         raise UsageError(f"plc download: cannot open {path}: {e.strerror}") from None
 
 
-def background_lines(stream: IO[bytes]) -> "queue.Queue[list[bytes] | None]":
-    """Batches of input lines read by a thread (None at the end), so the caller can keep its
-    heartbeat going while the input is quiet."""
-    from host.plan_stream import read_batches
-
-    q: queue.Queue[list[bytes] | None] = queue.Queue()
-
-    def pump() -> None:
-        try:
-            for batch in read_batches(stream):
-                q.put(batch)
-        finally:
-            q.put(None)
-
-    threading.Thread(target=pump, name="input", daemon=True).start()
-    return q
-
-
-def batches_with_ticks(q: "queue.Queue[list[bytes] | None]", tick: Callable[[], None],
-                       period_s: float) -> Iterator[list[bytes]]:
-    while True:
-        try:
-            batch = q.get(timeout=period_s)
-        except queue.Empty:
-            tick()
-            continue
-        if batch is None:
-            return
-        yield batch
-
-
-class PlanLines:
-    """Plan lines → (lane, fire_pulse, port_mask, duration_us, id); notes for what is skipped."""
-
-    def __init__(self, lanes: int, note: Callable[[str], None]):
-        self.lanes, self.note = lanes, note
-        self.line_no = 0
-        self.coal = self.errors = self.bad = 0
-
-    def parse(self, lines: list[bytes]) -> list[tuple[int, int, int, int, Any]]:
-        out = []
-        for raw in lines:
-            self.line_no += 1
-            if not raw.strip():
-                continue
-            try:
-                rec = json.loads(raw)
-                if not isinstance(rec, dict):
-                    raise BadPlan("not a JSON object")
-            except ValueError as e:
-                self.bad += 1
-                self.note(f"line {self.line_no}: skipped: {e}")
-                continue
-            if "error" in rec:
-                self.errors += 1
-                self.note(f"line {self.line_no}: skipped an error line (id {rec.get('id')!r}): {rec['error']}")
-                continue
-            if rec.get("class") == "coal":
-                self.coal += 1
-                continue
-            try:
-                out.append(entry_fields(rec, self.lanes) + (rec.get("id"),))
-            except BadPlan as e:
-                self.bad += 1
-                self.note(f"line {self.line_no}: skipped (id {rec.get('id')!r}): {e}")
-        return out
-
-    def summary(self) -> str:
-        return f"skipped {self.coal} coal, {self.errors} error and {self.bad} bad lines"
-
-
 def _download(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     layout = Layout.from_config(cfg)
     url = _url(args.plc, cfg)
-    say = note("download")
+    say = note("plc download")
     stream = _open(args.input)
     parser = PlanLines(layout.lanes, say)
     out = sys.stdout
@@ -221,9 +150,11 @@ def _download(args: argparse.Namespace) -> int:
         out.flush()
 
     published, first = 0, None
+    feed = LineFeed()
+    feed.add_stream(stream)
     try:
         dl.connect()
-        for batch in batches_with_ticks(background_lines(stream), dl.tick, cfg.plc.heartbeat_s):
+        for batch in feed.batches(dl.tick, cfg.plc.heartbeat_s):
             plans = parser.parse(batch)
             if not plans:
                 continue
@@ -252,7 +183,7 @@ def _emulate(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     layout = Layout.from_config(cfg)
     url = _url(args.listen, cfg)
-    say = note("emulate")
+    say = note("plc emulate")
     out = sys.stdout
     lock = threading.Lock()
 
