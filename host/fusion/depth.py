@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
+from skimage.segmentation import watershed
 
 from host.config import Config
 
@@ -464,12 +465,7 @@ class DepthSegmenter:
         for j, ssl in enumerate(ndimage.find_objects(ws), start=1):
             if ssl is None:
                 continue
-            # pixels in the crease between two pieces may go either way in the flood; an opening
-            # drops such thin strips from the part
-            mm = ndimage.binary_opening(ws[ssl] == j, structure=_EIGHT)
-            if not mm.any():
-                continue
-            ssl, mm = _crop(ssl, mm)
+            mm = ws[ssl] == j
             parts.append(((slice(sl[0].start + ssl[0].start, sl[0].start + ssl[0].stop),
                            slice(sl[1].start + ssl[1].start, sl[1].start + ssl[1].stop)), mm, j))
         return (parts, ws) if parts else whole
@@ -501,8 +497,8 @@ class DepthSegmenter:
 
     def _peaks(self, z: np.ndarray, m: np.ndarray) -> list[tuple[int, int]]:
         """Height peaks of a blob that stand at least split_depth above the saddle to any higher
-        one. Searched on 2x2 block means (a quarter of the pixels, a quarter of the noise);
-        each peak is returned as its block's highest pixel."""
+        one, as 2x2-block positions: searched on 2x2 block means (a quarter of the pixels, a
+        quarter of the noise)."""
         mq = _pool2(m, "any")
         cnt = _pool2(m.astype(np.float32), "sum")
         zq = np.where(mq, _pool2(z, "sum") / np.maximum(cnt, 1), np.float32(0))
@@ -536,27 +532,36 @@ class DepthSegmenter:
             kept.append(p)
         if len(kept) < 2:
             return []
-        out = []
-        for r, c in kept:  # the highest pixel of the block
-            blk = np.where(m[2 * r:2 * r + 2, 2 * c:2 * c + 2], z[2 * r:2 * r + 2, 2 * c:2 * c + 2], -np.inf)
-            i, j = np.unravel_index(int(np.argmax(blk)), blk.shape)
-            out.append((2 * r + int(i), 2 * c + int(j)))
-        return out
+        self._coarse = (zq, mq)  # reused by _watershed
+        return kept
 
     def _watershed(self, z: np.ndarray, m: np.ndarray, peaks: list[tuple[int, int]]) -> np.ndarray:
-        """Marker watershed on the (unsmoothed) heights: smoothing would blur the walls at the
-        pieces' rims into low paths along which one flood could claim a neighbour's rim. A part
-        of a region not connected to its marker is dropped (0)."""
-        top = float(z.max())
-        # 8-bit levels (~1 mm for a 0.25 m piece): watershed_ift's cost grows with the levels
-        inv = np.where(m, (top - z) * (250.0 / top), 255.0).astype(np.uint8)
-        markers = np.zeros(z.shape, dtype=np.int32)
+        """Labels 1..len(peaks) over the blob: a marker watershed by height (flooding from the
+        peaks down) on the 2x2 block means, refined at full resolution in a band around the
+        boundaries. (scipy's watershed_ift weighs height *differences*, not heights, and lets a
+        flood run along a valley floor, so skimage's watershed is used.) A part of a region not
+        connected to its marker is dropped (0)."""
+        zq, mq = self._coarse
+        markers = np.zeros(zq.shape, dtype=np.int32)
         for j, p in enumerate(peaks, start=1):
             markers[p] = j
-        ws = ndimage.watershed_ift(inv, markers)  # 4-connected: half the cost of 8
+        wq = watershed(-zq, markers, mask=mq)
+        rows, cols = m.shape
+        ws = np.repeat(np.repeat(wq, 2, axis=0), 2, axis=1)[:rows, :cols].astype(np.int32)
         ws[~m] = 0
-        for j, p in enumerate(peaks, start=1):
+        # full-resolution refinement where labels meet (± 2 pixels)
+        hi = ndimage.maximum_filter(ws, size=3, mode="constant")
+        lo = ndimage.minimum_filter(np.where(m, ws, len(peaks) + 1), size=3, mode="constant", cval=len(peaks) + 1)
+        band = m & (hi != lo) & (ws > 0)
+        band = ndimage.binary_dilation(band, structure=_EIGHT) & m
+        ring = ndimage.binary_dilation(band, structure=_EIGHT) & m & ~band
+        if band.any():
+            sub = watershed(-z, np.where(ring, ws, 0), mask=band | ring)
+            ws[band] = sub[band]
+        for j in range(1, len(peaks) + 1):
             comp, nc = ndimage.label(ws == j, structure=_EIGHT)
             if nc > 1:
-                ws[(comp > 0) & (comp != comp[p])] = 0
+                sizes = np.bincount(comp.ravel())
+                sizes[0] = 0
+                ws[(comp > 0) & (comp != int(np.argmax(sizes)))] = 0
         return ws

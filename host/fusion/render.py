@@ -18,12 +18,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import TYPE_CHECKING, Callable, Iterator, Sequence
 
 import numpy as np
 
 from host.config import Config
 from host.fusion.depth import DepthCamera
+
+if TYPE_CHECKING:
+    from host.fusion.fuser import Fuser
 
 POSTURES = ("flat", "oblate", "vertical")
 
@@ -303,6 +306,56 @@ def make_scene(cfg: Config, n: int = 200, touching: float = 0.5, gangue_fraction
     e_stop = (cam.upstream_edge_m + cam.length_m - x_last + 0.05) * ppm
     encs = [int(round(e)) for e in np.arange(e_start, e_stop + step * ppm, step * ppm)]
     return Scene(pieces, nir, encs, cfg, touching_ids)
+
+
+def run_scene(scene: Scene, fuser: "Fuser", renderer: DepthRenderer,
+              skip: Callable[[str, int], bool] | None = None) -> list[dict]:
+    """Feed a scene's NIR lines and frames to `fuser` in encoder order; all fused records.
+    `skip(kind, encoder)` may drop events (a dead or flaky camera)."""
+    out: list[dict] = []
+    for kind, obj, enc in scene.events(renderer):
+        if skip is not None and skip(kind, enc):
+            continue
+        out += fuser.feed_nir(obj) if kind == "nir" else fuser.feed_frame(obj, enc)
+    return out + fuser.flush()
+
+
+@dataclass
+class Score:
+    """Fused records against the truth of a scene."""
+
+    gangue: int  # gangue in the scene
+    associated: int  # gangue whose fused record carries its own depth measurement
+    rel_errors: np.ndarray  # (n, 3): |a, b, h relative error| of the associated gangue
+    missing: list[str]  # gangue ids with no fused record
+    wrong: list[str]  # gangue ids fused with another piece's depth (or none)
+
+    @property
+    def association(self) -> float:
+        return self.associated / self.gangue if self.gangue else 1.0
+
+    def p95(self) -> np.ndarray:
+        return np.percentile(self.rel_errors, 95, axis=0) if len(self.rel_errors) else np.zeros(3)
+
+
+def score(scene: Scene, records: list[dict], tol_m: float = 0.01) -> Score:
+    """Association: a gangue's record is right when its depth centre lies within `tol_m` of the
+    piece's true centre (at the record's encoder) — i.e. it was fused with its own depth piece."""
+    ppm = scene.cfg.encoder.pulses_per_m
+    by_id = {r["id"]: r for r in records}
+    gangue = [p for p in scene.pieces if p.cls == "gangue"]
+    errs, missing, wrong = [], [], []
+    for p in gangue:
+        r = by_id.get(p.id)
+        if r is None:
+            missing.append(p.id)
+            continue
+        ok = r["depth"] and abs(r["x_m"] - p.x_at(r["encoder"], ppm)) < tol_m and abs(r["y_m"] - p.y_m) < tol_m
+        if not ok:
+            wrong.append(p.id)
+            continue
+        errs.append((abs(r["a_m"] / p.box_a_m - 1), abs(r["b_m"] / p.box_b_m - 1), abs(r["h_m"] / p.h_m - 1)))
+    return Score(len(gangue), len(errs), np.array(errs).reshape(-1, 3), missing, wrong)
 
 
 def pack_pieces(cfg: Config, n: int, x_range: tuple[float, float], touching: float = 0.3,
