@@ -26,3 +26,14 @@ def assert_user_error(proc: subprocess.CompletedProcess, *words: str) -> str:
     for w in words:
         assert w in lines[0], (w, lines[0])
     return lines[0]
+
+
+def flexsort_here(capsys, *args: str) -> subprocess.CompletedProcess:
+    """`flexsort ARGS...` run in this process through host.cli.main (quicker than a
+    subprocess, for the many small error cases); same result shape as `flexsort`."""
+    from host.cli import main
+
+    capsys.readouterr()
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return subprocess.CompletedProcess(args, code, out, err)

@@ -7,7 +7,7 @@ import tomllib
 
 import pytest
 
-from flexsort_cli import ROOT, assert_user_error, flexsort
+from flexsort_cli import ROOT, assert_user_error, flexsort, flexsort_here
 from host.calibrate import CalibrationError, fit_compensation, read_columns, update_section
 from host.config import load_config
 
@@ -154,25 +154,30 @@ HEADER = "theory_x0_m,theory_xq_m,actual_x0_m,actual_xq_m,actual_x_m\n"
     (HEADER, ["no data"]),
     ("", ["empty"]),
 ])
-def test_bad_trials_csv_is_one_line_exit_2(tmp_path, content, words):
+def test_bad_trials_csv_is_one_line_exit_2(tmp_path, capsys, content, words):
     p = tmp_path / "trials.csv"
     p.write_text(content)
-    assert_user_error(flexsort("calibrate", p), "trials.csv", *words)
+    assert_user_error(flexsort_here(capsys, "calibrate", p), "trials.csv", *words)
 
 
-def test_bad_angles_csv(tmp_path):
+def test_bad_csv_over_a_subprocess(tmp_path):
+    p = tmp_path / "trials.csv"
+    p.write_text(HEADER + "0.3,0.4,0.3,abc,0.7\n")
+    assert_user_error(flexsort("calibrate", p), "trials.csv", "line 2", "actual_xq_m")
+
+
+def test_bad_angles_csv(tmp_path, capsys):
     p = tmp_path / "a.csv"
     p.write_text("speed_mps,angle_deg\n1.4,40\n1.4,41\n")
-    assert_user_error(flexsort("calibrate", "--angles", p), "two or more different belt speeds")
+    assert_user_error(flexsort_here(capsys, "calibrate", "--angles", p), "two or more different belt speeds")
     p.write_text("speed_mps,angle_deg\n1.4,40\n-1,41\n")
-    assert_user_error(flexsort("calibrate", "--angles", p), "line 3", "speed_mps", "> 0")
+    assert_user_error(flexsort_here(capsys, "calibrate", "--angles", p), "line 3", "speed_mps", "> 0")
 
 
-def test_usage_errors(tmp_path, trials):
+def test_usage_errors(tmp_path, trials, capsys):
     assert_user_error(flexsort("calibrate"), "TRIALS.csv", "--angles")
-    assert_user_error(flexsort("calibrate", trials, "--angles", TABLE2), "either")
-    assert_user_error(flexsort("calibrate", tmp_path / "none.csv"), "none.csv", "no such file")
-    assert flexsort("calibrate", "--help").returncode == 0
+    assert_user_error(flexsort_here(capsys, "calibrate", trials, "--angles", TABLE2), "either")
+    assert_user_error(flexsort_here(capsys, "calibrate", tmp_path / "none.csv"), "none.csv", "no such file")
 
 
 def test_read_columns_ignores_other_columns_and_a_bom(tmp_path):

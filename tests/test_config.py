@@ -6,7 +6,7 @@ import tomllib
 
 import pytest
 
-from flexsort_cli import ROOT, assert_user_error, flexsort
+from flexsort_cli import ROOT, assert_user_error, flexsort, flexsort_here
 from host.config import DEFAULT_CONFIG, ConfigError, LINE_KEYS, load_config
 
 DESIGN_KEYS = {
@@ -115,10 +115,10 @@ def test_unknown_key_in_file(tmp_path):
     assert_user_error(flexsort("config", "show", "--config", p), "belt.sped_mps", "unknown key")
 
 
-def test_unknown_section_in_file(tmp_path):
+def test_unknown_section_in_file(tmp_path, capsys):
     p = tmp_path / "x.toml"
     p.write_text("[bealt]\nspeed_mps = 1.4\n")
-    assert_user_error(flexsort("config", "show", "--config", p), "bealt.speed_mps", "unknown key")
+    assert_user_error(flexsort_here(capsys, "config", "show", "--config", p), "bealt.speed_mps", "unknown key")
 
 
 def test_wrong_type_in_file(tmp_path):
@@ -134,9 +134,11 @@ def test_wrong_type_in_file(tmp_path):
     ("geometry.target_m=0.5", "geometry.target_m"),
     ("belt.lanes=two", "belt.lanes"),
 ])
-def test_bad_config_on_the_command_line(item, key):
-    for cmd in (["config", "show"], ["plan"], ["angle"]):
-        assert_user_error(flexsort(*cmd, "--set", item, stdin=""), key)
+def test_bad_config_on_the_command_line(item, key, capsys):
+    # each command that reads the config reports it the same way; one over a real process
+    assert_user_error(flexsort("plan", "--set", item, stdin=""), key)
+    for cmd in (["config", "show"], ["angle"]):
+        assert_user_error(flexsort_here(capsys, *cmd, "--set", item), key)
 
 
 def test_config_show_json_is_the_effective_configuration():

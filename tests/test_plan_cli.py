@@ -251,7 +251,7 @@ def test_help_of_every_planner_command():
     for cmd in ("plan", "config", "calibrate", "angle"):
         proc = flexsort(cmd, "--help")
         assert proc.returncode == 0 and "usage: flexsort " + cmd in proc.stdout, cmd
-    assert "flexsort plan" in flexsort("plan", "--help").stdout  # an example to type
+        assert "example" in proc.stdout or cmd == "config", cmd  # something to type
 
 
 def test_angle_command():
