@@ -52,12 +52,16 @@ def _sizes(cfg: Config, rng: np.random.Generator, n: int) -> np.ndarray:
     return np.exp(mu + sig * ndtri(rng.uniform(lo, hi, n)))
 
 
-def _boxes(cfg: Config, rng: np.random.Generator, size: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Posture and box sides (a along, b across, h) with `size` the largest side."""
+def boxes(cfg: Config, rng: np.random.Generator, size: np.ndarray,
+          posture: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+    """Posture (drawn by the feeder's mix unless given) and box sides (a along, b across, h) with
+    `size` the largest side."""
     f = cfg.feeder
     n = len(size)
     u = rng.uniform(0, 1, n)
-    posture = np.where(u < f.flat_fraction, FLAT, np.where(u < f.flat_fraction + f.oblate_fraction, OBLATE, VERTICAL))
+    if posture is None:
+        posture = np.where(u < f.flat_fraction, FLAT,
+                           np.where(u < f.flat_fraction + f.oblate_fraction, OBLATE, VERTICAL))
     second = size * rng.uniform(0.65, 1.0, n)  # the other horizontal side of a lying piece
     along_first = rng.uniform(0, 1, n) < 0.5
     a = np.where(along_first, size, second)
@@ -82,7 +86,7 @@ def generate(cfg: Config, rng: np.random.Generator, duration_s: float | None = N
     for lane in range(lanes):
         n = int(f.rate_per_lane_hz * duration * max(1.0, f.burst_factor if f.burst_every_s else 1.0) * 1.5) + 50
         size = _sizes(cfg, rng, n)
-        posture, a, b, h = _boxes(cfg, rng, size)
+        posture, a, b, h = boxes(cfg, rng, size)
         clear = (np.concatenate(([0.0], a[:-1])) + a) / 2 + f.min_gap_m
         mean_gap = v / f.rate_per_lane_hz
         free = mean_gap - float(np.mean(clear))

@@ -114,7 +114,7 @@ def run(cfg: Config, scenario: str = "", progress: bool | None = None, trace: in
     blows = valves.blows()
     g = np.flatnonzero(pieces.gangue & (air_on >= 0))[:trace]
     flight = plant.fly(cfg, t_edge, v_leave, pieces.lane, pieces.a_m, pieces.b_m, pieces.h_m, pieces.y_m,
-                       pieces.mass_kg, blows, trace=tuple(g.tolist()))
+                       pieces.mass_kg, blows, r, trace=tuple(g.tolist()))
     fb = plc.fb
     counters = {"executed": fb.executed, "late": fb.late, "overflow": fb.overflow, "clamped": fb.clamped,
                 "rejected": fb.rejected, "watchdog_trips": fb.watchdog_trips, "requests": host.requests,

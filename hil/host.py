@@ -140,6 +140,7 @@ class Host:
             if self.compute_us:
                 yield self.env.timeout(self.compute_us)
             plans = self.strategy.plan(gangue)
+            x_m = self.strategy.x_m(gangue)
             log = self.log
             ok = []
             for k, i in enumerate(gangue.tolist()):
@@ -153,7 +154,7 @@ class Host:
                 log.predicted_x_m[i] = float(plans.predicted_x_m[k])
                 log.saturated[i] = bool(plans.saturated[k])
                 log.x0_m[i] = float(plans.x0_m[k])
-                log.lead_m[i] = self.cfg.geometry.camera_to_discharge_m - float(det.x_m[i]) + float(plans.x0_m[k])
+                log.lead_m[i] = self.cfg.geometry.camera_to_discharge_m - float(x_m[k]) + float(plans.x0_m[k])
                 ok.append(i)
             if ok:
                 yield from self.download(ok)

@@ -27,9 +27,9 @@ KEYS: list[Key] = [
     Key("sim", "scan_phase_s", float, 0.0, "time of the PLC's first scan after t = 0 (s), within one scan", non_negative),
     # -- the host -------------------------------------------------------------------------
     Key("host", "strategy", str, "flexible", "blow strategy (rows of the paper's Table 5): nir-fixed (NIR only, fixed blow), depth-fixed (NIR + depth, fixed blow), flexible (NIR + depth + the flexible model)", one_of(*STRATEGIES)),
-    Key("host", "fixed_ports", int, 12, "ports opened for every gangue by the fixed-blow strategies", positive),
-    Key("host", "fixed_blow_s", float, 0.02, "blow time of every gangue in the fixed-blow strategies (s)", positive),
-    Key("host", "assumed_height_m", float, 0.08, "height the nir-fixed strategy assumes for every gangue (NIR gives no height) (m)", positive),
+    Key("host", "fixed_ports", int, 4, "ports opened for every gangue by the fixed-blow strategies", positive),
+    Key("host", "fixed_blow_s", float, 0.012, "blow time of every gangue in the fixed-blow strategies (s)", positive),
+    Key("host", "assumed_height_m", float, 0.05, "height the nir-fixed strategy assumes for every gangue (NIR gives no height) (m)", positive),
     Key("host", "stall_at_s", float, 0.0, "the host hangs at this time (s): no plans, no heartbeat (with host.stall_s > 0)", non_negative),
     Key("host", "stall_s", float, 0.0, "how long the host hangs (s); 0: never", non_negative),
     Key("host", "compute_s", float, 0.0005, "host time from a frame's detections in to its plans handed to the transport (s)", non_negative),
@@ -43,7 +43,7 @@ KEYS: list[Key] = [
     Key("feeder", "flat_fraction", float, 0.5, "share of pieces lying flat (min(a,b)/h > 1.3)", fraction),
     Key("feeder", "oblate_fraction", float, 0.35, "share of oblate pieces (0.6 <= min(a,b)/h <= 1.3); the rest stand vertical", fraction),
     Key("feeder", "min_gap_m", float, 0.05, "least clear gap along the belt between neighbouring pieces of a lane (m)", non_negative),
-    Key("feeder", "lateral_sigma_m", float, 0.015, "spread of a piece's centre across its lane around the lane's centre line (m)", non_negative),
+    Key("feeder", "lateral_sigma_m", float, 0.01, "spread of a piece's centre across its lane around the lane's centre line (m)", non_negative),
     Key("feeder", "burst_every_s", float, 0.0, "a burst of feed starts this often (s); 0: no bursts", non_negative),
     Key("feeder", "burst_s", float, 1.0, "length of one burst (s)", positive),
     Key("feeder", "burst_factor", float, 3.0, "feed rate during a burst / the mean rate", positive),
@@ -54,7 +54,8 @@ KEYS: list[Key] = [
     Key("vision", "nir_error_rate", float, 0.003, "probability that the NIR camera calls a piece the other class", fraction),
     Key("vision", "size_sigma", float, 0.03, "depth-camera measurement noise of a, b and h, relative (1 sigma)", non_negative),
     Key("vision", "nir_size_sigma", float, 0.05, "NIR-camera noise of its 2-D box sides a and b, relative (1 sigma)", non_negative),
-    Key("vision", "position_sigma_m", float, 0.002, "noise of the reported centre position x_m along the belt (m, 1 sigma)", non_negative),
+    Key("vision", "position_sigma_m", float, 0.002, "depth camera: noise of the centre position x_m along the belt (m, 1 sigma)", non_negative),
+    Key("vision", "nir_position_sigma_m", float, 0.015, "NIR camera: noise of its 2-D box centre along the belt (m, 1 sigma; coarser pixels, no 3-D centroid)", non_negative),
     # -- the network ----------------------------------------------------------------------
     Key("network", "latency_s", float, 0.0005, "one-way latency host → PLC of one write request (s)", non_negative),
     Key("network", "jitter_s", float, 0.0002, "the latency varies uniformly within ± this (s)", non_negative),
@@ -77,7 +78,8 @@ KEYS: list[Key] = [
     Key("plant", "row_pitch_m", float, 0.022, "spacing of the nozzle rows, across the jet axis (m)", positive),
     Key("plant", "col_pitch_m", float, 0.025, "spacing of the nozzle columns across the lane; column (grid_cols-1)//2, the first the planner fills, sits on the lane's centre line (m)", positive),
     Key("plant", "array_offset_m", float, 0.015, "the rows' centre sits this far above the aim point, across the jet (m)", None),
-    Key("plant", "aim_height_m", float, 0.08, "the array is aimed where a piece of this height crosses the blow level (m)", non_negative),
+    Key("plant", "aim_height_m", float, 0.05, "the array is aimed where a piece of this height crosses the blow level (m)", non_negative),
+    Key("plant", "spin_sigma", float, 0.4, "a push off a piece's centre spins it: relative spread (1 sigma) of the force at full eccentricity", non_negative),
     Key("plant", "valve_rise_s", float, 0.0015, "the jet's force rises linearly over this time after the valve opens (s)", non_negative),
     Key("plant", "valve_fall_s", float, 0.002, "the jet's force falls linearly over this time after the valve closes (s)", non_negative),
     Key("plant", "belt_speed_factor", float, 1.0, "real belt speed / belt.speed_mps (drive and roller wear)", positive),
@@ -93,7 +95,7 @@ KEYS: list[Key] = [
     Key("plant", "dt_s", float, 0.0002, "step of the flight integration (s)", positive),
     # -- the bins -------------------------------------------------------------------------
     Key("bins", "gangue_min_m", float, 0.70, "gangue bin starts this far from the discharge edge (landing distance, m)", positive),
-    Key("bins", "gangue_max_m", float, 1.05, "gangue bin ends this far from the discharge edge (m); further is an overshoot", positive),
+    Key("bins", "gangue_max_m", float, 2.5, "the gangue chute's far wall, from the discharge edge (m); a piece flying further is an overshoot", positive),
     Key("bins", "hit_min_dv_mps", float, 0.25, "a piece counts as hit by the jet when the jet changed its speed by at least this (m/s)", positive),
 ]
 

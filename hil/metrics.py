@@ -4,7 +4,8 @@
   its speed by at least `bins.hit_min_dv_mps`;
 - sorting_accuracy = gangue hit and landed in [bins.gangue_min_m, bins.gangue_max_m] / gangue hit;
 - coal_ejected: coal that landed in the gangue window; late_plans: entries the PLC skipped as late
-  plus plans the host had to drop (full ring);
+  plus plans the host had to drop (full ring); missed_plans: every plan that never blew (late,
+  dropped, skipped by the watchdog, rejected);
 - blow_onset_error_mm: |belt travel between the moment the air reached the nozzle and the moment
   the plan meant it to| (p50, p99, max), and its analytic floor
   v·scan/2 + one encoder count + v·valve jitter;
@@ -15,8 +16,11 @@ from __future__ import annotations
 import numpy as np
 
 from hil.harness import Run
+from plc_logic.layout import FLAG
 
 BINS = ("coal", "gangue", "overshoot")
+# the paper's Table 5 at 1.4 m/s, 450 gangue: (sorting performance, sorting accuracy)
+PAPER_TABLE5 = {"nir-fixed": (0.8467, 0.8058), "depth-fixed": (0.9356, 0.8646), "flexible": (0.9578, 0.9466)}
 
 
 def bin_of(run: Run) -> np.ndarray:
@@ -73,6 +77,8 @@ def metrics(run: Run) -> dict:
         "late_plans": int(c["late"] + c["dropped"]),
         "plans": int(planned.sum()),
         "plans_executed": int(c["executed"]),
+        "missed_plans": int((planned & ((run.fire_flags < 0) | ((run.fire_flags & FLAG["not_fired"]) != 0))).sum()
+                            + c["dropped"]),
         "gangue_not_planned": int((g & ~planned).sum()),
         "blow_onset_error_mm": _stats(onset),
         "blow_onset_floor_mm": round(onset_floor_mm(cfg), 4),
@@ -96,7 +102,7 @@ SUMMARY_ROWS = [
     ("sorting performance", "sorting_performance", "{:.4f}"),
     ("sorting accuracy", "sorting_accuracy", "{:.4f}"),
     ("coal / ejected", None, None),
-    ("late plans", "late_plans", "{}"),
+    ("late plans / missed plans", None, None),
     ("blow onset error p50/p99/max (mm)", None, None),
     ("air used (NL)", "air_nl", "{:.1f}"),
     ("PLC scans run / on the grid", None, None),
@@ -113,6 +119,7 @@ def summary(m: dict) -> str:
         "simulated / wall (s)": f"{m['sim_seconds']:.1f} / {m['wall_seconds']:.2f}  ({m['real_time_factor']:.0f}x real time)",
         "gangue / hit / sorted": f"{m['gangue']} / {m['gangue_hit']} / {m['gangue_sorted']}",
         "coal / ejected": f"{m['coal']} / {m['coal_ejected']}",
+        "late plans / missed plans": f"{m['late_plans']} / {m['missed_plans']}",
         "blow onset error p50/p99/max (mm)": f"{fmt(o['p50'], '{:.2f}')} / {fmt(o['p99'], '{:.2f}')} / "
                                              f"{fmt(o['max'], '{:.2f}')}  (floor {m['blow_onset_floor_mm']:.2f})",
         "PLC scans run / on the grid": f"{m['plc_scans']} / {m['plc_scans_every']}",

@@ -11,7 +11,10 @@ Each open port pushes along the jet axis with
 
 where P is the supply pressure at the valves (with droop), s the distance from the nozzle face to
 the piece along the jet, `share` the part of the jet's spot (diameter bore + 2·s·tan(half-angle))
-that the piece's silhouette covers, and ramp(t) the valve's rise and fall. Every blow on a lane
+that the piece's silhouette covers, and ramp(t) the valve's rise and fall. A push off the piece's
+centre (the jet's force centre away from the piece's, relative to its half-extent: `ecc` in 0..1)
+spins it, and the share it then presents is random: the force is scaled by
+max(0, 1 + plant.spin_sigma · ecc · ξ), ξ ~ N(0, 1) once per piece. Every blow on a lane
 acts on every piece of that lane it reaches (a neighbour's blow can push a coal piece).
 
 Integration: fixed steps with numpy over all pieces at once (`plant.dt_s` while a jet may act,
@@ -83,10 +86,11 @@ def _overlap(c1, h1, c2, h2):
 
 def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarray, a: np.ndarray,
         b: np.ndarray, h: np.ndarray, y: np.ndarray, mass: np.ndarray, blows: Blows,
-        trace: tuple[int, ...] = ()) -> Flight:
+        rng: np.random.Generator, trace: tuple[int, ...] = ()) -> Flight:
     """Fly pieces (arrays, one entry each) that leave the edge at `t_edge_us` with speed
     `v_leave`, through the blows of their lanes, to the landing level."""
     p = cfg.plant
+    spin = p.spin_sigma
     arr = Array(cfg)
     n = len(t_edge_us)
     z_land = h / 2 - cfg.geometry.fall_height_m
@@ -146,6 +150,7 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
         win_hi = np.max(np.where(valid, off_l, -np.inf), axis=1) + p.valve_fall_s
         rise, fall = p.valve_rise_s, p.valve_fall_s
         m_b = mass[blown]
+        xi = rng.standard_normal(nb)  # how this piece happens to turn when pushed off its centre
         jet_lo, jet_hi = float(np.min(win_lo)), float(np.max(win_hi))
     else:
         jet_lo = jet_hi = 0.0
@@ -174,7 +179,13 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
                 up = np.clip((tm - on_l[act]) / rise, 0, 1) if rise > 0 else (tm >= on_l[act]).astype(float)
                 down = np.clip((tm - off_l[act]) / fall, 0, 1) if fall > 0 else (tm >= off_l[act]).astype(float)
                 ramp = np.maximum(up - down, 0.0)
-                f = np.einsum("nkr,nr,nk->n", W[act], ov_t, ramp) * np.power(0.5, np.maximum(s, 0) / arr.decay)
+                f_row = np.einsum("nkr,nr,nk->nr", W[act], ov_t, ramp)  # force per row of ports
+                f = f_row.sum(axis=1)
+                if spin:  # an off-centre push spins the piece: its share of the jet turns random
+                    arm = (f_row @ arr.row_t) / np.maximum(f, 1e-12) - t_p
+                    ecc = np.minimum(np.abs(arm) / e_half[act], 1.0)
+                    f = f * np.maximum(1.0 + spin * ecc * xi[act], 0.0)
+                f = f * np.power(0.5, np.maximum(s, 0) / arr.decay)
                 acc = f / m_b[act]
                 jx, jz = acc * arr.u[0], acc * arr.u[1]
                 ax[gi] += jx

@@ -3,7 +3,7 @@
 A piece is captured in the first frame (period `vision.frame_s`) after its centre crosses the
 view line; the report carries the encoder count at that frame (wrapped to signed 32 bits, as the
 camera reads it) and the centre's distance past the view line `x_m` (noise
-`vision.position_sigma_m`). The NIR camera names the class (wrong with probability
+`vision.position_sigma_m` for the depth camera, `vision.nir_position_sigma_m` for the NIR camera). The NIR camera names the class (wrong with probability
 `vision.nir_error_rate`) and a 2-D box (noise `vision.nir_size_sigma`); the depth camera measures
 a, b, h (noise `vision.size_sigma`). A frame's detections reach the host together, after the
 processing latency with its jitter, in frame order.
@@ -27,7 +27,8 @@ class Detections:
     frame_us: np.ndarray  # capture instant
     encoder: np.ndarray  # unwrapped count at capture (the report carries it wrapped)
     travel_m: np.ndarray  # true belt travel at capture
-    x_m: np.ndarray  # reported centre past the view line
+    x_m: np.ndarray  # reported centre past the view line (depth camera)
+    nir_x_m: np.ndarray  # the NIR camera's centre
     nir_gangue: np.ndarray  # the NIR class
     a_m: np.ndarray  # depth camera
     b_m: np.ndarray
@@ -61,6 +62,7 @@ def observe(cfg: Config, belt: Belt, pieces: Pieces, rng: np.random.Generator) -
         encoder=belt.counts(frame),
         travel_m=travel,
         x_m=x_true + v.position_sigma_m * rng.standard_normal(n),
+        nir_x_m=x_true + v.nir_position_sigma_m * rng.standard_normal(n),
         nir_gangue=pieces.gangue ^ flip,
         a_m=pieces.a_m * noise(v.size_sigma),
         b_m=pieces.b_m * noise(v.size_sigma),
