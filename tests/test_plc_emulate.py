@@ -169,6 +169,14 @@ def test_the_emulator_refuses_writes_to_plc_owned_bytes():
     assert raised and "refused an S7 write of DB100.DBB26 (4 bytes)" in em["stderr"]
 
 
+def test_status_of_a_running_emulator():
+    with emulator("s7://127.0.0.1:0?db=100") as em:
+        proc = flexsort("plc", "status", "--plc", em["url"], "--json")
+    doc = json.loads(proc.stdout)
+    assert doc["identity"] == "ok" and doc["plc_scanning"] and doc["status"] == ["running", "tripped"]
+    assert abs(doc["encoder_pulses_per_s"] / doc["expected_pulses_per_s"] - 1) < 0.25
+
+
 def _download_and_wait(url: str) -> list:
     with open_transport(url, timeout_s=2.0) as t:
         dl = Downloader(t, LAYOUT, CFG)

@@ -237,3 +237,15 @@ def test_download_command_skips_coal_and_error_lines_with_notes():
         assert [(e["lane"], e["fire_pulse"], e["port_mask"], e["duration_us"]) for e in got] == [
             (1, 5000, 7, 20000), (3, -7, 2 ** 32 - 1, 12500)]
         assert_plc_bytes_untouched(bytes(db.image))
+
+
+def test_status_reads_without_writing_and_names_identity_problems():
+    with s7_db(LAYOUT) as db:
+        proc = flexsort("plc", "status", "--plc", db.url, *SETS, "--json")
+        assert proc.returncode == 0, proc.stderr
+        doc = json.loads(proc.stdout)
+        assert doc["identity"] == "ok" and doc["plc_scanning"] is False and doc["ring_used"] == 0
+        Codec(LAYOUT).set(db.image, "lanes", 2)
+        proc = flexsort("plc", "status", "--plc", db.url, *SETS)
+        assert proc.returncode == 0 and "lanes is 2, expected 4" in proc.stdout and "NOT scanning" in proc.stdout
+        assert db.writes == []

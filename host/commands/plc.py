@@ -60,6 +60,18 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="with --wait: give up after S seconds (default 60)")
     dl.set_defaults(func=_download)
 
+    stt = psub.add_parser("status", help="read the PLC's state: identity, indices, counters, status, fire log",
+                          description="Read (never write) the data block: identity check, plan ring indices, "
+                                      "status bits, counters, parameter echo, whether the PLC heartbeat and the "
+                                      "encoder advance (and how fast, against belt.speed_mps), the valve outputs "
+                                      "and the last fire-log records. For commissioning.",
+                          epilog=f"URLs: {URLS}. example: flexsort plc status --plc s7://192.168.0.10?db=100 --records 5")
+    add_config_args(stt)
+    stt.add_argument("--plc", required=True, metavar="URL", help="the PLC")
+    stt.add_argument("--records", type=int, default=0, metavar="N", help="also show the last N fire-log records")
+    stt.add_argument("--json", action="store_true", help="machine-readable JSON")
+    stt.set_defaults(func=_status)
+
     em = psub.add_parser("emulate", help="run a soft PLC: protocol server + function block + encoder",
                          description="A soft PLC: a protocol server holds the data block, the reference function "
                                      "block scans it every plc.scan_s, the encoder advances at belt.speed_mps. "
@@ -173,6 +185,67 @@ def _download(args: argparse.Namespace) -> int:
         return 1
     finally:
         dl.close()
+    return 0
+
+
+# --- status -----------------------------------------------------------------------------------
+def _status(args: argparse.Namespace) -> int:
+    import time
+
+    from plc_logic.codec import Codec
+    from plc_logic.layout import STATUS
+
+    cfg = config_from_args(args)
+    layout = Layout.from_config(cfg)
+    codec = Codec(layout)
+    url = _url(args.plc, cfg)
+    if args.records < 0:
+        raise UsageError("plc status: --records must be >= 0")
+    say = note("plc status")
+    try:
+        with open_transport(url, cfg.plc.db_number, cfg.plc.timeout_s) as t:
+            first, t0 = t.read(0, layout.ring.offset), time.monotonic()
+            time.sleep(max(0.05, 5 * cfg.plc.scan_s))
+            second, t1 = t.read(0, layout.ring.offset), time.monotonic()
+            h = codec.header(second)
+            n = min(args.records, layout.fire_log_capacity, h["fire_index"])
+            records = [record_json(codec.decode_record(t.read(layout.fire_offset(k), layout.fire_log.stride), 0))
+                       for k in range(h["fire_index"] - n, h["fire_index"])]
+    except TransportError as e:
+        say(str(e))
+        return 1
+    from plc_logic.codec import wrap_i32
+
+    h0 = codec.header(first)
+    rate = wrap_i32(h["encoder"] - h0["encoder"]) / (t1 - t0)
+    doc = {
+        "url": str(url),
+        "identity": codec.identity_problems(second) or "ok",
+        "status": [name for name, (bit, _) in STATUS.items() if h["status"] & bit],
+        "plc_scanning": h["plc_heartbeat"] != h0["plc_heartbeat"],
+        "encoder_pulses_per_s": round(rate, 1),
+        "expected_pulses_per_s": round(cfg.belt.speed_mps * cfg.encoder.pulses_per_m, 1),
+        "ring_used": (h["write_index"] - h["read_index"]) & 0xFFFFFFFF,
+        "header": h,
+        "valves": codec.valves(second),
+        "records": records,
+    }
+    if args.json:
+        print(json.dumps(doc, indent=2))
+        return 0
+    print(f"{doc['url']}: identity {doc['identity'] if doc['identity'] == 'ok' else '; '.join(doc['identity'])}")
+    print(f"PLC {'scanning' if doc['plc_scanning'] else 'NOT scanning (plc_heartbeat unchanged)'}; "
+          f"status: {', '.join(doc['status']) or '-'}")
+    print(f"encoder {h['encoder']}, {doc['encoder_pulses_per_s']} pulses/s "
+          f"(belt.speed_mps x encoder.pulses_per_m = {doc['expected_pulses_per_s']})")
+    print(f"ring: write_index {h['write_index']}, read_index {h['read_index']}, "
+          f"{doc['ring_used']}/{layout.ring_capacity} used; pending {h['pending']}, blowing {h['active']}")
+    print("counters: " + ", ".join(f"{k} {h[k]}" for k in ("executed", "late", "overflow", "clamped",
+                                                            "rejected", "watchdog_trips", "fire_index")))
+    print(f"parameters: max {h['max_duration_us']} us, late tolerance {h['late_tolerance_pulses']} pulses, "
+          f"watchdog {h['watchdog_us']} us; valves " + " ".join(f"{v:#010x}" for v in doc["valves"]))
+    for r in records:
+        print(json.dumps(r))
     return 0
 
 
