@@ -100,13 +100,19 @@ def detections(encoder, lead_s: float) -> list[dict]:
 def test_host_to_s7_to_emulator_fires_each_blow_at_its_planned_pulse():
     with emulator("s7://127.0.0.1:0?db=100") as em:
         bare = BareS7(em["url"])
-        dets = detections(lambda: bare.get("encoder"), lead_s=2.0)  # room for two CLI start-ups
-        plan = flexsort("plan", "-", stdin="".join(json.dumps(d) + "\n" for d in dets))
-        plans = [json.loads(line) for line in plan.stdout.splitlines()]
-        proc = flexsort("plc", "download", "--plc", em["url"], "--wait", "-", stdin=plan.stdout, timeout=30)
-        assert proc.returncode == 0, proc.stderr
+        # flexsort plan | flexsort plc download --wait, both started before the detections exist
+        plan = subprocess.Popen(COMMAND + ["plan", "-"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=ROOT)
+        down = subprocess.Popen(COMMAND + ["plc", "download", "--plc", em["url"], "--wait", "-"], stdin=plan.stdout,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        plan.stdout.close()
+        dets = detections(lambda: bare.get("encoder"), lead_s=3.0)  # room for the CLI start-ups
+        text = "".join(json.dumps(d) + "\n" for d in dets)
+        plan.communicate(text.encode(), timeout=30)
+        stdout, stderr = down.communicate(timeout=30)
+        assert down.returncode == 0, stderr
         records = bare.records()
-    outcomes = [json.loads(line) for line in proc.stdout.splitlines()]
+    plans = [json.loads(line) for line in flexsort("plan", "-", stdin=text).stdout.splitlines()]
+    outcomes = [json.loads(line) for line in stdout.splitlines()]
     gangue = [p for p in plans if "fire_pulse" in p]
     assert len(gangue) == 4 and sorted(o["id"] for o in outcomes) == sorted(p["id"] for p in gangue)
     by_id = {o["id"]: o for o in outcomes}
