@@ -109,11 +109,31 @@ def stream_frames(stream: IO[bytes]) -> Iterator[FrameItem]:
             return
         ident = meta.get("id", n)
         try:
-            arr = np.lib.format.read_array(stream, allow_pickle=False)
+            arr = _read_npy(stream)
         except Exception as e:
             yield FrameItem(ident, enc, error=f"cannot read the array ({type(e).__name__}: {e}); stream stopped")
             return
         yield FrameItem(ident, enc, arr)
+
+
+def _read_npy(stream: IO[bytes]) -> np.ndarray:
+    """One NPY array from a pipe (numpy's read_array wants a seekable file)."""
+    fmt = np.lib.format
+    version = fmt.read_magic(stream)
+    if version == (1, 0):
+        shape, fortran, dtype = fmt.read_array_header_1_0(stream)
+    elif version == (2, 0):
+        shape, fortran, dtype = fmt.read_array_header_2_0(stream)
+    else:
+        raise ValueError(f"NPY version {version} not supported")
+    if dtype.hasobject:
+        raise ValueError("object arrays are not frames")
+    n = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    data = stream.read(n)
+    if len(data) != n:
+        raise ValueError(f"stream ended inside an array ({len(data)} of {n} bytes)")
+    arr = np.frombuffer(data, dtype=dtype)
+    return arr.reshape(shape[::-1]).T if fortran else arr.reshape(shape)
 
 
 def write_record(stream: IO[bytes], frame: np.ndarray, encoder: int, ident: Any = None) -> None:
