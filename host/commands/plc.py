@@ -161,7 +161,7 @@ def _download(args: argparse.Namespace) -> int:
         out.write(json.dumps(record_json(rec, ident)) + "\n")
         out.flush()
 
-    published, first = 0, None
+    published, first, pulses = 0, None, []
     feed = LineFeed()
     feed.add_stream(stream)
     try:
@@ -173,6 +173,7 @@ def _download(args: argparse.Namespace) -> int:
             seqs = dl.run_batch(plans)
             first = seqs[0] if first is None else first
             published += len(seqs)
+            pulses += [p[1] for p in plans]
             if args.wait:
                 for rec, ident in dl.poll():
                     emit(rec, ident)
@@ -180,12 +181,27 @@ def _download(args: argparse.Namespace) -> int:
             + f" to {url}; {parser.summary()}")
         if args.wait:
             dl.wait_logged(args.wait_timeout, emit)
+        elif pulses:
+            _warn_watchdog(dl, pulses, cfg, say)
     except (DownloadError, TransportError) as e:
         say(str(e))
         return 1
     finally:
         dl.close()
     return 0
+
+
+def _warn_watchdog(dl: Downloader, pulses: list[int], cfg: Config, say: Callable[[str], None]) -> None:
+    """A note when plans are due after the watchdog that trips once this command's heartbeat stops."""
+    from plc_logic.codec import wrap_i32
+
+    dl.poll()
+    enc = dl.status["encoder"]
+    reach = cfg.plc.watchdog_s * cfg.belt.speed_mps * cfg.encoder.pulses_per_m
+    later = sum(1 for p in pulses if wrap_i32(p - enc) > reach)
+    if later:
+        say(f"{later} plans are due more than plc.watchdog_s ({cfg.plc.watchdog_s} s) from now: the PLC's "
+            "watchdog skips them once this command's heartbeat stops; use --wait")
 
 
 # --- status -----------------------------------------------------------------------------------
