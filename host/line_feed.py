@@ -4,12 +4,25 @@ from __future__ import annotations
 
 import queue
 import socket
+import sys
 import threading
 from typing import IO, Callable, Iterator
 
 from host.plan_stream import read_batches
 
 _END = object()
+
+
+def open_input(path: str, command: str) -> IO[bytes]:
+    """`path` opened for reading bytes ("-": stdin); a UsageError naming `command` when it cannot be."""
+    from host.cli import UsageError
+
+    if path == "-":
+        return sys.stdin.buffer
+    try:
+        return open(path, "rb")
+    except OSError as e:
+        raise UsageError(f"{command}: cannot open {path}: {e.strerror}") from None
 
 
 class LineFeed:

@@ -7,12 +7,12 @@ import signal
 import sys
 import threading
 from pathlib import Path
-from typing import IO, Any, Callable
+from typing import Any, Callable
 
 from host.cli import UsageError, add_config_args, config_from_args
 from host.config import Config
 from host.download import Downloader, DownloadError, PlanLines, record_json
-from host.line_feed import LineFeed
+from host.line_feed import LineFeed, open_input
 from host.transport import TransportError, UrlError, open_transport, parse_url
 from plc_logic.layout import Layout
 
@@ -138,21 +138,12 @@ def _export(args: argparse.Namespace) -> int:
 
 
 # --- download ---------------------------------------------------------------------------------
-def _open(path: str) -> IO[bytes]:
-    if path == "-":
-        return sys.stdin.buffer
-    try:
-        return open(path, "rb")
-    except OSError as e:
-        raise UsageError(f"plc download: cannot open {path}: {e.strerror}") from None
-
-
 def _download(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     layout = Layout.from_config(cfg)
     url = _url(args.plc, cfg)
     say = note("plc download")
-    stream = _open(args.input)
+    stream = open_input(args.input, "plc download")
     parser = PlanLines(layout.lanes, say)
     out = sys.stdout
     dl = Downloader(open_transport(url, cfg.plc.db_number, cfg.plc.timeout_s), layout, cfg, note=say)
