@@ -22,6 +22,11 @@ import numpy as np
 from scipy import ndimage
 from skimage.segmentation import watershed
 
+try:  # skimage's flood without its per-call checks and padding (~40 % of a small call)
+    from skimage.segmentation._watershed_cy import watershed_raveled as _watershed_raveled
+except ImportError:  # pragma: no cover - another skimage layout: use the public function
+    _watershed_raveled = None
+
 from host.config import Config
 
 _EIGHT = np.ones((3, 3), dtype=bool)
@@ -238,6 +243,26 @@ def _ellipse_fill(m: np.ndarray, area: int) -> float:
     src = r @ (w @ c.astype(np.float32)).astype(np.float64) / n - mr * mc
     det = srr * scc - src * src + 1.0 / 144  # + pixel-size term: (1/12)² for a pixel's own spread
     return float(area / (4 * np.pi * np.sqrt(max(det, 1e-12))))
+
+
+def _flood(image: np.ndarray, markers: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Marker watershed of `image` (4-connected, lowest first) inside `mask`; int32 labels."""
+    if _watershed_raveled is None:
+        return watershed(image, markers, mask=mask).astype(np.int32)
+    r, c = image.shape
+    im = np.zeros((r + 2, c + 2))
+    im[1:-1, 1:-1] = image
+    mm = np.zeros((r + 2, c + 2), dtype=np.int8)
+    mm[1:-1, 1:-1] = mask
+    out = np.zeros((r + 2, c + 2), dtype=np.int32)
+    out[1:-1, 1:-1] = np.where(mask, markers, 0)
+    try:
+        _watershed_raveled(im.ravel(), np.flatnonzero(out).astype(np.intp),
+                           np.array([-(c + 2), -1, 1, c + 2], dtype=np.intp), mm.ravel(),
+                           np.array([c + 2, 1], dtype=np.intp), 0.0, out.ravel(), False)
+    except (TypeError, ValueError):  # pragma: no cover - its signature changed
+        return watershed(image, markers, mask=mask).astype(np.int32)
+    return out[1:-1, 1:-1]
 
 
 def _crop(sl: tuple[slice, slice], m: np.ndarray) -> tuple[tuple[slice, slice], np.ndarray]:
@@ -537,31 +562,34 @@ class DepthSegmenter:
 
     def _watershed(self, z: np.ndarray, m: np.ndarray, peaks: list[tuple[int, int]]) -> np.ndarray:
         """Labels 1..len(peaks) over the blob: a marker watershed by height (flooding from the
-        peaks down) on the 2x2 block means, refined at full resolution in a band around the
-        boundaries. (scipy's watershed_ift weighs height *differences*, not heights, and lets a
-        flood run along a valley floor, so skimage's watershed is used.) A part of a region not
-        connected to its marker is dropped (0)."""
+        peaks down) on the 2x2 block means, then again at full resolution in a band of ±2
+        pixels where two labels meet. (scipy's watershed_ift weighs height *differences*, not
+        heights, and lets a flood run along a valley floor; skimage's flood is used.)"""
         zq, mq = self._coarse
         markers = np.zeros(zq.shape, dtype=np.int32)
         for j, p in enumerate(peaks, start=1):
             markers[p] = j
-        wq = watershed(-zq, markers, mask=mq)
-        rows, cols = m.shape
-        ws = np.repeat(np.repeat(wq, 2, axis=0), 2, axis=1)[:rows, :cols].astype(np.int32)
-        ws[~m] = 0
-        # full-resolution refinement where labels meet (± 2 pixels)
-        hi = ndimage.maximum_filter(ws, size=3, mode="constant")
-        lo = ndimage.minimum_filter(np.where(m, ws, len(peaks) + 1), size=3, mode="constant", cval=len(peaks) + 1)
-        band = m & (hi != lo) & (ws > 0)
-        band = ndimage.binary_dilation(band, structure=_EIGHT) & m
-        ring = ndimage.binary_dilation(band, structure=_EIGHT) & m & ~band
-        if band.any():
-            sub = watershed(-z, np.where(ring, ws, 0), mask=band | ring)
-            ws[band] = sub[band]
-        for j in range(1, len(peaks) + 1):
-            comp, nc = ndimage.label(ws == j, structure=_EIGHT)
+        wq = _flood(-zq, markers, mq)
+        n = len(peaks)
+        for j in range(1, n + 1):  # a label keeps only its largest piece
+            comp, nc = ndimage.label(wq == j, structure=_EIGHT)
             if nc > 1:
                 sizes = np.bincount(comp.ravel())
                 sizes[0] = 0
-                ws[(comp > 0) & (comp != int(np.argmax(sizes)))] = 0
+                wq[(comp > 0) & (comp != int(np.argmax(sizes)))] = 0
+        hi = ndimage.maximum_filter(wq, size=3, mode="constant")
+        lo = ndimage.minimum_filter(np.where(mq, wq, n + 1), size=3, mode="constant", cval=n + 1)
+        band_q = mq & (hi != lo) & (wq > 0)
+        rows, cols = m.shape
+        up = lambda a: np.repeat(np.repeat(a, 2, axis=0), 2, axis=1)[:rows, :cols]  # noqa: E731
+        ws = up(wq)
+        ws[~m] = 0
+        if band_q.any():
+            band = up(band_q) & m
+            ring = up(ndimage.binary_dilation(band_q, structure=_EIGHT) & ~band_q) & m
+            rr = np.flatnonzero(ring.any(axis=1) | band.any(axis=1))
+            cc = np.flatnonzero(ring.any(axis=0) | band.any(axis=0))
+            box = (slice(rr[0], rr[-1] + 1), slice(cc[0], cc[-1] + 1))
+            sub = _flood(-z[box], np.where(ring[box], ws[box], 0), band[box] | ring[box])
+            ws[box][band[box]] = sub[band[box]]
         return ws

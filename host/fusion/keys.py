@@ -48,7 +48,8 @@ KEYS: list[Key] = [
         "nir-authoritative: NIR gangue is planned even without depth (from the NIR box, flagged); "
         "both-agree: a gangue is planned only when the depth camera saw it too", one_of(*POLICIES)),
     Key("fusion", "min_piece_area_m2", float, 0.0004, "blobs with a smaller area on the belt are specks and ignored (m²)", positive),
-    Key("fusion", "height_percentile", float, 98.0, "piece height h = this percentile of its (3x3-smoothed) heights", _percentile),
+    Key("fusion", "height_percentile", float, 98.0,
+        "piece height h = this percentile of its heights, averaged over 2x2 pixel blocks against noise", _percentile),
     Key("fusion", "split_depth_m", float, 0.003,
         "touching pieces are split where the height dips at least this far below the lower of two peaks (m)", positive),
     Key("fusion", "peak_spacing_m", float, 0.02, "height peaks closer than this are one piece's (m)", positive),

@@ -1,0 +1,161 @@
+"""Depth segmentation throughput and frame → fused-detection latency (issue 5).
+
+640x480 uint16 depth frames with 20 pieces each, abutting (every row of every frame is new,
+the worst case), with no touching pieces and with 30 % of them touching. The fusion path
+(`DepthSegmenter`) is measured beside a straightforward baseline in the same run: full-
+resolution labelling, one full-frame mask per object, np.percentile, and a distance-transform
+watershed (skimage) on every blob with several distance peaks. One core (BLAS threads 1).
+Latency: time inside `Fuser.feed_frame` for a frame that completes pieces whose NIR lines
+have arrived (the usual set-up: NIR camera upstream), i.e. frame in → fused detections out.
+
+    .venv/bin/python benchmarks/bench_fusion.py [--frames 60]
+"""
+from __future__ import annotations
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+from scipy import ndimage  # noqa: E402
+
+from host.config import load_config  # noqa: E402
+from host.fusion.depth import DepthCamera, DepthSegmenter, SegmentParams  # noqa: E402
+from host.fusion.fuser import Fuser  # noqa: E402
+from host.fusion.render import DepthRenderer, make_scene, nir_detection, pack_pieces  # noqa: E402
+
+
+def frames_with(cfg, n_frames: int, per_frame: int, touching: float, seed: int = 0):
+    cam = DepthCamera.from_config(cfg)
+    ppm, length = cfg.encoder.pulses_per_m, cam.length_m
+    r = DepthRenderer(cfg, noise_m=0.001, seed=seed, dtype=np.uint16)
+    frames, pieces = [], []
+    for k in range(n_frames):
+        e = int(round(k * length * ppm))
+        lo = cam.upstream_edge_m - e / ppm + 0.11
+        ps = pack_pieces(cfg, per_frame, (lo, lo + length - 0.22), touching=touching, seed=seed * 1000 + k,
+                         id_prefix=f"f{k}p")
+        frames.append((r.render(ps, e), e))
+        pieces += ps
+    return frames, pieces
+
+
+def baseline_segment(cam: DepthCamera, frame: np.ndarray, min_px: int) -> int:
+    """The straightforward way: full-resolution everything, a watershed per multi-peak blob."""
+    from skimage.feature import peak_local_max
+    from skimage.segmentation import watershed
+
+    z = cam.canonical(frame).astype(np.float64) * cam.unit_m - cam.belt_level_m
+    z[~np.isfinite(z)] = 0
+    lab, n = ndimage.label(z > cam.min_height_m, structure=np.ones((3, 3)))
+    found = 0
+    for i in range(1, n + 1):
+        m = lab == i
+        if m.sum() < min_px:
+            continue
+        rr, cc = np.nonzero(m)
+        sl = (slice(rr.min(), rr.max() + 1), slice(cc.min(), cc.max() + 1))
+        dist = ndimage.distance_transform_edt(m[sl])
+        peaks = peak_local_max(dist, min_distance=10, labels=m[sl].astype(int))
+        if len(peaks) > 1:
+            markers = np.zeros(dist.shape, int)
+            markers[tuple(peaks.T)] = np.arange(1, len(peaks) + 1)
+            parts = watershed(-dist, markers, mask=m[sl])
+            for j in range(1, len(peaks) + 1):
+                pm = parts == j
+                if pm.sum() >= min_px:
+                    np.percentile(z[sl][pm], 98)
+                    found += 1
+        else:
+            np.percentile(z[m], 98)
+            found += 1
+    return found
+
+
+def rate(fn, frames, repeats: int = 3) -> tuple[float, float, float]:
+    """(frames/s from the median wall time per frame, that median in ms, CPU ms per frame)."""
+    per_frame, cpu = [], []
+    for _ in range(repeats):
+        c0 = time.process_time()
+        ts = fn(frames)
+        cpu.append((time.process_time() - c0) / len(frames))
+        per_frame.append(np.median(ts))
+    med = float(np.median(per_frame))
+    return 1.0 / med, med * 1e3, float(np.median(cpu)) * 1e3
+
+
+def run_segmenter(cfg):
+    cam = DepthCamera.from_config(cfg)
+
+    def go(frames):
+        seg = DepthSegmenter(cam, SegmentParams.from_config(cfg, cam))
+        ts = []
+        for f, e in frames:
+            t = time.perf_counter()
+            seg.feed(f, e)
+            ts.append(time.perf_counter() - t)
+        return ts[1:]
+    return go
+
+
+def run_baseline(cfg):
+    cam = DepthCamera.from_config(cfg)
+    min_px = SegmentParams.from_config(cfg, cam).min_area_px
+
+    def go(frames):
+        ts = []
+        for f, _ in frames:
+            t = time.perf_counter()
+            baseline_segment(cam, f, min_px)
+            ts.append(time.perf_counter() - t)
+        return ts
+    return go
+
+
+def latency(cfg, fps: float, n: int = 300) -> tuple[np.ndarray, int]:
+    """feed_frame durations (ms) of the frames that emitted fused detections, at 30 fps."""
+    scene = make_scene(cfg, n=n, touching=0.3, fps=fps, seed=3)
+    r = DepthRenderer(cfg, noise_m=0.001, seed=1, dtype=np.uint16)
+    events = list(scene.events(r))
+    fuser = Fuser(cfg)
+    out, emitted = [], 0
+    for kind, obj, enc in events:
+        if kind == "nir":
+            fuser.feed_nir(obj)
+            continue
+        t = time.perf_counter()
+        res = fuser.feed_frame(obj, enc)
+        dt = time.perf_counter() - t
+        if res:
+            out.append(dt * 1e3)
+            emitted += len(res)
+    return np.array(out), emitted
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=60)
+    args = ap.parse_args()
+    cfg = load_config(None, ["belt.speed_mps=1.4"])
+    print(f"depth frames 640x480 uint16, 20 pieces each, {args.frames} abutting frames, 1 mm noise, one core")
+    print(f"{'case':16s} {'fusion frames/s':>16s} {'ms/frame':>9s} {'CPU ms':>7s} "
+          f"{'baseline frames/s':>18s} {'ms/frame':>9s} {'ratio':>6s}")
+    for touching in (0.0, 0.3):
+        frames, _ = frames_with(cfg, args.frames, 20, touching)
+        fr, fms, fcpu = rate(run_segmenter(cfg), frames)
+        br, bms, _ = rate(run_baseline(cfg), frames[: max(10, args.frames // 3)], repeats=1)
+        label = f"{int(touching * 100)} % touching"
+        print(f"{label:16s} {fr:16.0f} {fms:9.2f} {fcpu:7.2f} {br:18.1f} {bms:9.2f} {fr / br:6.1f}x")
+    lat, emitted = latency(cfg, fps=30.0)
+    print(f"latency frame in -> fused detections out (30 fps, 1.4 m/s, 30 % touching, {emitted} detections "
+          f"from {len(lat)} frames): p50 {np.percentile(lat, 50):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms, "
+          f"max {lat.max():.2f} ms")
+    print("target: >= 200 frames/s on one core; wall-clock figures, so a loaded machine reads slower")
+
+
+if __name__ == "__main__":
+    main()
