@@ -50,6 +50,8 @@ from plc_logic.layout import FLAG, STATUS_BIT, Layout
 
 M32 = 0xFFFFFFFF
 NOT_FIRED = FLAG["not_fired"]
+_RUNNING = STATUS_BIT["running"]
+_TRIPPED = STATUS_BIT["running"] | STATUS_BIT["tripped"]
 FREE, PENDING, BLOWING = 0, 1, 2
 
 
@@ -116,6 +118,9 @@ class FunctionBlock:
         assert c.host_block_names == ["write_index", "host_heartbeat"]
         assert c.plc_state_names[:4] == ["read_index", "status", "pending", "active"]
         self._status = 0
+        self._touched: set[int] = set()
+        self._pack, self._state_offset = c.plc_state.pack_into, c.plc_state_offset
+        self._n_slots = layout.pending_capacity
 
     # --- introspection ----------------------------------------------------------------------
     @property
@@ -150,25 +155,25 @@ class FunctionBlock:
     def scan(self, image: bytearray, now_us: int, encoder: int) -> list[ValveEvent]:
         """One PLC scan at clock `now_us` (µs) with the belt at `encoder`; the valve changes."""
         now = now_us & M32
-        enc = wrap_i32(encoder)
+        enc = ((encoder + 0x80000000) & M32) - 0x80000000  # wrap_i32, inlined: this runs every scan
         if not self.started:
             self._start(image, now, enc)
         else:
             self._now_u += (now - self._now) & M32
-            self._enc_u += wrap_i32(enc - self._enc)
+            self._enc_u += ((enc - self._enc + 0x80000000) & M32) - 0x80000000
         self._now, self._enc = now, enc
-        self.plc_heartbeat += 1
+        self.plc_heartbeat = (self.plc_heartbeat + 1) & M32
         off, block = self._host
         wi, hb = block.unpack_from(image, off)
         self._write_index = wi
-        touched: set[int] = set()
+        touched = self._touched
         status = 0
         # 1. watchdog
         if hb != self._last_hb:
             self._last_hb, self._hb_u, self.tripped = hb, self._now_u, False
         elif not self.tripped and self._now_u >= self._hb_u + self.params.watchdog_us:
             self.tripped = True
-            self.watchdog_trips += 1
+            self.watchdog_trips = (self.watchdog_trips + 1) & M32
             cut = sorted(slot for _, slot in self._active)
             self._active.clear()
             for slot in cut:
@@ -196,7 +201,7 @@ class FunctionBlock:
                 self._fire_phase(image, slot, self._enc_u - fire_u, touched)
         # 5. outputs and header
         events = self._outputs(image, touched) if touched else []
-        self._status = status | STATUS_BIT["running"] | (STATUS_BIT["tripped"] if self.tripped else 0)
+        self._status = status | (_TRIPPED if self.tripped else _RUNNING)
         self._write_header(image)
         return events
 
@@ -216,20 +221,20 @@ class FunctionBlock:
         c, lay, p = self.codec, self.layout, self.params
         for _ in range(waiting):
             if not self._free:
-                self.overflow += 1
+                self.overflow = (self.overflow + 1) & M32
                 return STATUS_BIT["pending_full"]
             ri = self.read_index
             seq, lane, pulse, mask, dur = c.decode_entry(image, lay.ring_offset(ri))
             self.read_index = (ri + 1) & M32
             if seq != ri or lane >= lay.lanes or mask == 0 or dur == 0:
-                self.rejected += 1
+                self.rejected = (self.rejected + 1) & M32
                 self._log(image, FireRecord(seq, lane, FLAG["invalid"] | NOT_FIRED, mask, pulse,
                                             self._enc, self._enc, 0))
                 continue
             flags = 0
             if dur > p.max_duration_us:
                 dur, flags = p.max_duration_us, FLAG["clamped"]
-                self.clamped += 1
+                self.clamped = (self.clamped + 1) & M32
             slot = heapq.heappop(self._free)
             self._state[slot] = PENDING
             self._seq[slot], self._lane[slot], self._fire[slot] = seq, lane, pulse
@@ -239,12 +244,12 @@ class FunctionBlock:
 
     def _fire_phase(self, image: bytearray, slot: int, lateness: int, touched: set[int]) -> None:
         if lateness > self.params.late_tolerance_pulses:
-            self.late += 1
+            self.late = (self.late + 1) & M32
             self._skip(image, slot, FLAG["late"])
         elif self.tripped:
             self._skip(image, slot, FLAG["watchdog"])
         else:
-            self.executed += 1
+            self.executed = (self.executed + 1) & M32
             self._state[slot] = BLOWING
             self._on_pulse[slot], self._on_us[slot] = self._enc, self._now
             heapq.heappush(self._active, (self._now_u + self._dur[slot], slot))
@@ -276,7 +281,9 @@ class FunctionBlock:
 
     def _outputs(self, image: bytearray, touched: set[int]) -> list[ValveEvent]:
         events = []
-        for lane in sorted(touched):
+        lanes = sorted(touched)
+        touched.clear()
+        for lane in lanes:
             mask = 0
             for slot in self._lane_active[lane]:
                 mask |= self._mask[slot]
@@ -290,10 +297,7 @@ class FunctionBlock:
 
     def _write_header(self, image: bytearray) -> None:
         p = self.params
-        self.codec.plc_state.pack_into(
-            image, self.codec.plc_state_offset,
-            self.read_index, self._status, self.pending_count, len(self._active),
-            self.plc_heartbeat & M32, self._enc, self._now, self.fire_index,
-            self.executed & M32, self.late & M32, self.overflow & M32, self.clamped & M32,
-            self.rejected & M32, self.watchdog_trips & M32,
-            p.max_duration_us, p.late_tolerance_pulses, p.watchdog_us)
+        self._pack(image, self._state_offset, self.read_index, self._status, self._n_slots - len(self._free),
+                   len(self._active), self.plc_heartbeat, self._enc, self._now, self.fire_index, self.executed,
+                   self.late, self.overflow, self.clamped, self.rejected, self.watchdog_trips,
+                   p.max_duration_us, p.late_tolerance_pulses, p.watchdog_us)
