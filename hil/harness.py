@@ -15,6 +15,7 @@ import simpy
 
 from hil import feeder, plant, vision
 from hil.belt import US, Belt
+from hil.depth_path import DepthPath
 from hil.feeder import Pieces
 from hil.host import Host, PlanLog
 from hil.network import Link
@@ -57,15 +58,17 @@ class Run:
 
 
 def _streams(seed: int) -> dict[str, np.random.Generator]:
-    names = ("feed", "vision", "network", "valves", "plant")
+    names = ("feed", "vision", "network", "valves", "plant", "depth")
     return {n: np.random.default_rng(s) for n, s in zip(names, np.random.SeedSequence(seed).spawn(len(names)))}
 
 
-def _deliver_frames(env: simpy.Environment, batches, store: simpy.Store):
-    for at, idx in batches:
+def _deliver(env: simpy.Environment, arrivals: list[tuple[int, str, object]], store: simpy.Store):
+    """The cameras' output reaching the host, in arrival order: ("nir", piece ids) per NIR frame,
+    ("depth", encoder at capture) per depth frame."""
+    for at, kind, item in arrivals:
         if at > env.now:
             yield env.timeout(at - env.now)
-        store.put(idx)
+        store.put((kind, item))
 
 
 def run(cfg: Config, scenario: str = "", progress: bool | None = None, trace: int = 0) -> Run:
@@ -79,10 +82,16 @@ def run(cfg: Config, scenario: str = "", progress: bool | None = None, trace: in
     env = simpy.Environment()
     valves = ValveBank(cfg, rng["valves"])
     plc = SoftPlc(env, cfg, belt, valves)
-    host = Host(env, cfg, plc, Link(cfg, rng["network"]), pieces.lane, det)
-    env.process(_deliver_frames(env, vision.frame_batches(det), host.frames))
     t_edge = belt.time_at_travel(pieces.s_cam_m + cfg.geometry.camera_to_discharge_m)
     end_us = int(max(cfg.sim.duration_s * US, float(np.max(t_edge, initial=0.0))) + TAIL_S * US)
+    arrivals = [(at, "nir", idx) for at, idx in vision.frame_batches(det)]
+    depth = None
+    if cfg.vision.depth_frames and cfg.host.strategy != "nir-fixed":
+        depth = DepthPath(cfg, belt, pieces, det, rng["depth"])
+        arrivals += [(at, "depth", enc) for at, enc in depth.frame_arrivals(end_us, rng["depth"])]
+        arrivals.sort(key=lambda a: (a[0], a[1] == "nir"))
+    host = Host(env, cfg, plc, Link(cfg, rng["network"]), pieces.lane, det, depth)
+    env.process(_deliver(env, arrivals, host.frames))
     _advance(env, end_us, progress)
     # -- the fire log per piece ---------------------------------------------------------------
     n = len(pieces)
@@ -120,6 +129,8 @@ def run(cfg: Config, scenario: str = "", progress: bool | None = None, trace: in
                 "rejected": fb.rejected, "watchdog_trips": fb.watchdog_trips, "requests": host.requests,
                 "lost_segments": host.link.lost, "dropped": int(host.log.dropped.sum()),
                 "plan_errors": len(host.log.error)}
+    if depth is not None:
+        counters["fusion"] = depth.fuser.stats.as_dict() | {"frames_rendered": depth.frames, "errors": len(depth.errors)}
     return Run(cfg, scenario, pieces, det, host.log, t_edge.astype(np.int64), v_leave, flight, blows, flags, on_pulse,
                off_pulse, duration, on_scan, off_scan, air_on, air_off, onset, end_us,
                time.perf_counter() - wall0, plc.scans, counters, valves.air_nl(), belt)

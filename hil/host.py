@@ -1,4 +1,5 @@
-"""The host: frames of detections in, plans by the strategy, entries downloaded into the PLC's
+"""The host: frames of detections in (or NIR lines and depth frames through the real fuser), plans
+by the strategy, entries downloaded into the PLC's
 plan ring over the link, a heartbeat, all as SimPy processes.
 
 The download follows the PLC contract (DESIGN §4): read `read_index` when the ring may be full
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import simpy
@@ -18,8 +20,11 @@ import simpy
 from hil.belt import US
 from hil.network import Link
 from hil.plc import SoftPlc
-from hil.strategies import Strategy
+from hil.strategies import Batch, Strategy
 from hil.vision import Detections
+
+if TYPE_CHECKING:
+    from hil.depth_path import DepthPath
 from host.config import Config
 from plc_logic.codec import PlanEntry
 
@@ -33,6 +38,7 @@ class PlanLog:
 
     n: int
     seq: np.ndarray = field(init=False)
+    lane: np.ndarray = field(init=False)
     fire_pulse: np.ndarray = field(init=False)
     port_mask: np.ndarray = field(init=False)
     ports: np.ndarray = field(init=False)
@@ -48,6 +54,7 @@ class PlanLog:
     def __post_init__(self) -> None:
         n = self.n
         self.seq = np.full(n, -1, dtype=np.int64)
+        self.lane = np.full(n, -1, dtype=np.int64)
         self.fire_pulse = np.zeros(n, dtype=np.int64)
         self.port_mask = np.zeros(n, dtype=np.int64)
         self.ports = np.zeros(n, dtype=np.int64)
@@ -64,10 +71,11 @@ class Host:
     """The host service of the rig."""
 
     def __init__(self, env: simpy.Environment, cfg: Config, plc: SoftPlc, link: Link,
-                 lanes: np.ndarray, det: Detections):
+                 lanes: np.ndarray, det: Detections, depth: "DepthPath | None" = None):
         self.env, self.cfg, self.plc, self.link = env, cfg, plc, link
         self.lanes = lanes
         self.det = det
+        self.depth = depth
         self.strategy = Strategy(cfg, det)
         self.log = PlanLog(len(lanes))
         self.seq_piece: dict[int, int] = {}
@@ -130,20 +138,27 @@ class Host:
                 yield from self._write(self.hb_offset, _U32.pack(self.heartbeat))
 
     def run(self):
-        det = self.det
+        det, depth = self.det, self.depth
         while True:
-            idx = yield self.frames.get()
-            gangue = idx[det.nir_gangue[idx]]
-            if not len(gangue):
-                continue
+            kind, item = yield self.frames.get()
+            if depth is None:  # the emulated cameras' reports, straight
+                gangue = item[det.nir_gangue[item]]
+                if not len(gangue):
+                    continue
+                batch = self.strategy.direct(gangue)
+            else:  # the real fusion path
+                records = depth.feed_nir(item) if kind == "nir" else depth.feed_frame(item)
+                records = [r for r in records if r["class"] == "gangue"]
+                if not records:
+                    continue
+                batch = Batch.of_records(records)
             yield from self._stalled()
             if self.compute_us:
                 yield self.env.timeout(self.compute_us)
-            plans = self.strategy.plan(gangue)
-            x_m = self.strategy.x_m(gangue)
+            plans = self.strategy.plan(batch)
             log = self.log
             ok = []
-            for k, i in enumerate(gangue.tolist()):
+            for k, i in enumerate(batch.idx.tolist()):
                 if plans.error[k] is not None:
                     log.error[i] = plans.error[k]
                     continue
@@ -154,7 +169,8 @@ class Host:
                 log.predicted_x_m[i] = float(plans.predicted_x_m[k])
                 log.saturated[i] = bool(plans.saturated[k])
                 log.x0_m[i] = float(plans.x0_m[k])
-                log.lead_m[i] = self.cfg.geometry.camera_to_discharge_m - float(x_m[k]) + float(plans.x0_m[k])
+                log.lead_m[i] = self.cfg.geometry.camera_to_discharge_m - float(batch.x_m[k]) + float(plans.x0_m[k])
+                log.lane[i] = int(self.lanes[i]) if depth is None else int(records[k]["lane"])
                 ok.append(i)
             if ok:
                 yield from self.download(ok)
@@ -180,7 +196,7 @@ class Host:
                 self.write_index += 1
                 log.seq[i] = seq
                 self.seq_piece[seq] = i
-                entries.append(PlanEntry(seq, int(self.lanes[i]), int(log.fire_pulse[i]), int(log.port_mask[i]),
+                entries.append(PlanEntry(seq, int(log.lane[i]), int(log.fire_pulse[i]), int(log.port_mask[i]),
                                          max(1, round(float(log.blow_s[i]) * US))))
             data = self.plc.codec.encode_entries(entries)
             first = entries[0].seq

@@ -56,6 +56,10 @@ KEYS: list[Key] = [
     Key("vision", "nir_size_sigma", float, 0.05, "NIR-camera noise of its 2-D box sides a and b, relative (1 sigma)", non_negative),
     Key("vision", "position_sigma_m", float, 0.002, "depth camera: noise of the centre position x_m along the belt (m, 1 sigma)", non_negative),
     Key("vision", "nir_position_sigma_m", float, 0.015, "NIR camera: noise of its 2-D box centre along the belt (m, 1 sigma; coarser pixels, no 3-D centroid)", non_negative),
+    Key("vision", "nir_lateral_sigma_m", float, 0.004, "NIR camera: noise of its box centre across the belt (m, 1 sigma)", non_negative),
+    Key("vision", "depth_frames", bool, True, "the depth strategies run the real fusion path: depth frames rendered from the pieces, NIR lines, host.fusion's Fuser; false: the depth camera's measurement is emulated directly"),
+    Key("vision", "depth_noise_m", float, 0.001, "noise of a rendered depth pixel (m, 1 sigma)", non_negative),
+    Key("vision", "depth_latency_s", float, 0.03, "processing latency from a depth frame's capture to the host (s; jitter vision.latency_jitter_s)", non_negative),
     # -- the network ----------------------------------------------------------------------
     Key("network", "latency_s", float, 0.0005, "one-way latency host → PLC of one write request (s)", non_negative),
     Key("network", "jitter_s", float, 0.0002, "the latency varies uniformly within ± this (s)", non_negative),

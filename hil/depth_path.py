@@ -1,0 +1,89 @@
+"""The real fusion path in the loop (issue 5, item 4): the depth camera's frames are rendered from
+the pieces the feeder put on the belt (ellipsoids in their posture, by
+`host.fusion.render.DepthRenderer`, with pixel noise `vision.depth_noise_m`), the NIR camera's detections are JSON objects as the line's
+NIR camera sends them, and the host's `host.fusion.Fuser` matches them into the detections the
+planner takes.
+
+The depth camera is triggered by the encoder once per view length (its rows tile the belt) and
+each frame reaches the host `vision.depth_latency_s` after capture; the NIR detections arrive as
+the direct camera emulation delivers them (`hil.vision`).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hil.belt import US, Belt
+from hil.feeder import Pieces
+from hil.vision import Detections
+from host.config import Config
+from host.fusion.depth import DepthCamera
+from host.fusion.fuser import Fuser
+from host.fusion.render import DepthRenderer, TruthPiece
+from host.planner import wrap_int32
+
+
+class DepthPath:
+    """Depth frames and NIR lines of one run, through the real fuser."""
+
+    def __init__(self, cfg: Config, belt: Belt, pieces: Pieces, det: Detections, rng: np.random.Generator):
+        self.cfg, self.belt, self.pieces, self.det = cfg, belt, pieces, det
+        self.cam = DepthCamera.from_config(cfg)
+        self.ppm = cfg.encoder.pulses_per_m
+        # noise-free frames from the renderer, the pixel noise from a bank drawn once (a fresh
+        # window of it per frame): the per-pixel draws would cost more than the segmentation
+        self.renderer = DepthRenderer(cfg, noise_m=0.0)
+        n_px = self.cam.rows * self.cam.cols
+        sigma = cfg.vision.depth_noise_m / self.cam.unit_m
+        self.noise = (rng.standard_normal(4 * n_px, dtype=np.float32) * np.float32(sigma)) if sigma > 0 else None
+        self.rng = rng
+        self.errors: list[str] = []
+        self.fuser = Fuser(cfg, on_error=self.errors.append)
+        w = cfg.belt.lane_width_m
+        self.y_belt = (pieces.lane + 0.5) * w + pieces.y_m  # from the belt's left edge
+        self.nir_y = self.y_belt + cfg.vision.nir_lateral_sigma_m * rng.standard_normal(len(pieces))
+        x0 = -pieces.s_cam_m - belt.start / self.ppm  # centre's x when the (unwrapped) count reads 0
+        self.truth = [TruthPiece(str(i), "gangue" if g else "coal", float(x), float(y), float(a), float(b), float(h))
+                      for i, (g, x, y, a, b, h) in enumerate(zip(pieces.gangue, x0, self.y_belt, pieces.a_m,
+                                                                  pieces.b_m, pieces.h_m))]
+        self.step = max(1, math.floor(self.cam.length_m * self.ppm))  # one view length of counts
+        self.lo, self.hi = self.cam.upstream_edge_m, self.cam.upstream_edge_m + self.cam.length_m
+        self.reach = float(np.max(np.maximum(pieces.a_m, pieces.b_m), initial=0.0))
+        self.frames = 0
+
+    def frame_arrivals(self, end_us: int, rng: np.random.Generator) -> list[tuple[int, int]]:
+        """(arrival at the host µs, unwrapped encoder at capture) of every frame until `end_us`."""
+        v = self.cfg.vision
+        first = self.belt.start
+        last = self.belt.count(end_us)
+        encoders = np.arange(first, last, self.step, dtype=np.int64)
+        t = np.array([math.ceil(self.belt.time_at_count(int(e))) for e in encoders], dtype=np.int64)
+        lat = v.depth_latency_s + v.latency_jitter_s * rng.uniform(-1, 1, len(t))
+        arrive = np.maximum.accumulate(t + np.rint(lat * US).astype(np.int64))
+        return list(zip(arrive.tolist(), encoders.tolist()))
+
+    def feed_frame(self, encoder: int) -> list[dict]:
+        """Render the view at `encoder` (unwrapped) and feed it, as the camera reports it."""
+        travel = (encoder - self.belt.start) / self.ppm
+        s = self.pieces.s_cam_m  # sorted
+        lo = np.searchsorted(s, travel - self.hi - self.reach, "left")
+        hi = np.searchsorted(s, travel - self.lo + self.reach, "right")
+        frame = self.renderer.render(self.truth[lo:hi], encoder)
+        if self.noise is not None:
+            o = int(self.rng.integers(0, len(self.noise) - frame.size))
+            frame += self.noise[o:o + frame.size].reshape(frame.shape)
+        self.frames += 1
+        return self.fuser.feed_frame(frame, int(wrap_int32(encoder)), frame_id=self.frames)
+
+    def feed_nir(self, idx: np.ndarray) -> list[dict]:
+        """The NIR camera's detections of pieces `idx` (one frame of the NIR camera)."""
+        d, p = self.det, self.pieces
+        enc = wrap_int32(d.encoder[idx])
+        out: list[dict] = []
+        for k, i in enumerate(idx.tolist()):
+            out += self.fuser.feed_nir({
+                "id": i, "encoder": int(enc[k]), "class": "gangue" if d.nir_gangue[i] else "coal",
+                "x_m": float(d.nir_x_m[i]), "y_m": float(self.nir_y[i]), "a_m": float(d.nir_a_m[i]),
+                "b_m": float(d.nir_b_m[i]), "lane": int(p.lane[i])})
+        return out
