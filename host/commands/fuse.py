@@ -11,8 +11,9 @@ from pathlib import Path
 from typing import IO, Any, Iterator
 
 from host.cli import UsageError, add_config_args, config_from_args
-from host.fusion.frame_io import FrameItem, folder_frames, stream_frames
-from host.fusion.fuser import EncoderUnwrapper, Fuser
+
+# host.fusion (scipy.optimize, skimage) is imported when the command runs, not when `flexsort`
+# builds its parser: other commands should not pay for it.
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -52,6 +53,8 @@ def _open(path: str, what: str) -> IO[bytes]:
 def _nir_events(stream: IO[bytes]) -> Iterator[tuple[int, str, Any]]:
     """(unwrapped encoder, "nir", decoded object or raw line) for each line; a line without a
     usable encoder keeps the previous key so it is reported in its place."""
+    from host.fusion.fuser import EncoderUnwrapper
+
     unwrap = EncoderUnwrapper()
     key = -(2 ** 62)
     for raw in stream:
@@ -67,7 +70,9 @@ def _nir_events(stream: IO[bytes]) -> Iterator[tuple[int, str, Any]]:
         yield key, "nir", obj
 
 
-def _frame_events(items: Iterator[FrameItem]) -> Iterator[tuple[int, str, FrameItem]]:
+def _frame_events(items: Iterator[Any]) -> Iterator[tuple[int, str, Any]]:
+    from host.fusion.fuser import EncoderUnwrapper
+
     unwrap = EncoderUnwrapper()
     key = -(2 ** 62)
     last: int | None = None
@@ -81,6 +86,9 @@ def _frame_events(items: Iterator[FrameItem]) -> Iterator[tuple[int, str, FrameI
 
 
 def run(args: argparse.Namespace) -> int:
+    from host.fusion.frame_io import folder_frames, stream_frames
+    from host.fusion.fuser import Fuser
+
     cfg = config_from_args(args)
     if args.nir == "-" and args.frames == "-":
         raise UsageError("fuse: --nir and --frames cannot both be stdin")
