@@ -14,6 +14,7 @@ host must never write one. The scan holds the image lock, so a scan never sees h
 from __future__ import annotations
 
 import asyncio
+import socket
 import struct
 import threading
 import time
@@ -62,6 +63,13 @@ class SoftPlc:
     # --- servers ------------------------------------------------------------------------------
     def start(self) -> PlcUrl:
         """Start the protocol server; the URL it listens on (the real port when 0 was asked)."""
+        if self.url.port:  # both servers set SO_REUSEPORT: a second one would share the port silently
+            try:
+                with socket.socket() as probe:
+                    probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT is no owner
+                    probe.bind((socket.gethostbyname(self.url.host), self.url.port))
+            except OSError as e:
+                raise OSError(f"port {self.url.port}: {e.strerror or e}") from None
         if self.url.scheme == "s7":
             url = self._start_s7()
         else:
@@ -86,7 +94,11 @@ class SoftPlc:
         db = int(self.url.get("db"))
         server.register_area(SrvArea.DB, db, self.image)
         self.lock = server.area_locks[next(k for k in server.area_locks if k[1] == db)]
-        server.start_to(self.url.host, self.url.port)
+        try:
+            address = socket.gethostbyname(self.url.host)
+        except OSError as e:
+            raise OSError(f"cannot resolve {self.url.host!r}: {e}") from None
+        server.start_to(address, self.url.port)
         self._server = server
         port = server.server_socket.getsockname()[1]
         return PlcUrl(self.url.scheme, self.url.host, port, self.url.params)
@@ -214,9 +226,9 @@ class ModbusServerThread:
         self._thread = threading.Thread(target=serve, name="modbus-server", daemon=True)
         self._thread.start()
         if not ready.wait(10.0):
-            raise OSError(f"{self.url}: the Modbus server did not start")
+            raise OSError("the Modbus server did not start")
         if failure:
-            raise OSError(f"{self.url}: cannot listen: {failure[0]}")
+            raise OSError(str(failure[0]))
         return PlcUrl(self.url.scheme, self.url.host, bound[0] if bound else self.url.port, self.url.params)
 
     async def _serve(self, ready: threading.Event, bound: list[int]) -> None:

@@ -284,7 +284,7 @@ def _emulate(args: argparse.Namespace) -> int:
                   on_valves=on_valves if args.valves else None, note=say)
     try:
         bound = plc.start()
-    except (OSError, RuntimeError) as e:
+    except (OSError, RuntimeError, ValueError) as e:
         hint = " (ports below 1024 need privileges: try :1102 or :0)" if url.port and url.port < 1024 else ""
         say(f"cannot listen on {url}: {e}{hint}")
         return 1
