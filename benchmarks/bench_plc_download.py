@@ -91,12 +91,15 @@ def run(listen: str, seconds: float, batch: int, samples: int) -> dict:
         for k in range(50):
             host_pipeline(dl, planner, [detection(k, enc)])
         # latency, one detection at a time (spaced, so no queueing)
-        lat, floor = [], []
+        lat, floor, down = [], [], []
         for k in range(samples):
             line = detection(k, enc + k)
             t0 = time.perf_counter()
             host_pipeline(dl, planner, [line])
             lat.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            dl.run_batch([(k % LAYOUT.lanes, enc, 1, 20000, k)])  # the download alone, plan in hand
+            down.append(time.perf_counter() - t0)
             entry = [PlanEntry(dl.write_index, k % LAYOUT.lanes, enc, 1, 20000)]
             t0 = time.perf_counter()
             t._write(LAYOUT.ring_offset(dl.write_index), CODEC.encode_entries(entry))
@@ -127,7 +130,7 @@ def run(listen: str, seconds: float, batch: int, samples: int) -> dict:
             p += len(planner.plan_lines(lines))
         plan_rate = p / (time.perf_counter() - t0)
         dl.close()
-        return {"url": url, "lat": lat, "floor": floor, "rate": rate, "floor_rate": floor_rate,
+        return {"url": url, "lat": lat, "floor": floor, "down": down, "rate": rate, "floor_rate": floor_rate,
                 "plan_rate": plan_rate, "max_write": t.max_write}
     finally:
         proc.terminate()
@@ -148,15 +151,18 @@ def main() -> int:
                      pct(r["lat"], 0.5) / pct(r["floor"], 0.5)))
         rows.append((name, "latency p99 (ms)", ms(pct(r["lat"], 0.99)), ms(pct(r["floor"], 0.99)),
                      pct(r["lat"], 0.99) / pct(r["floor"], 0.99)))
+        rows.append((name, "download only p50/p99 (ms)", f"{ms(pct(r['down'], 0.5))}/{ms(pct(r['down'], 0.99))}",
+                     f"{ms(pct(r['floor'], 0.5))}/{ms(pct(r['floor'], 0.99))}", pct(r["down"], 0.5) / pct(r["floor"], 0.5)))
         rows.append((name, f"plans/s (batch {args.batch})", f"{r['rate']:.0f}", f"{r['floor_rate']:.0f}",
                      r["floor_rate"] / r["rate"]))
         rows.append((name, "planner alone, plans/s", f"{r['plan_rate']:.0f}", "-", float("nan")))
         print(f"# {name}: {r['url']}, {r['max_write']} bytes per write, latency n={len(r['lat'])}, "
               f"mean {statistics.mean(r['lat']) * 1e3:.3f} ms", file=sys.stderr)
-    print(f"{'transport':<11} {'metric':<24} {'flexsort':>10} {'bare floor':>11} {'ratio':>7}")
+    print(f"{'transport':<11} {'metric':<27} {'flexsort':>12} {'bare floor':>12} {'ratio':>6}")
     for name, metric, a, b, ratio in rows:
-        print(f"{name:<11} {metric:<24} {a:>10} {b:>11} {ratio:>7.2f}")
-    print("ratio: flexsort / floor for latency, floor / flexsort for plans/s (1.00 = at the floor)")
+        print(f"{name:<11} {metric:<27} {a:>12} {b:>12} {ratio:>6.2f}")
+    print("ratio: flexsort / floor for latency (p50 for the download row), floor / flexsort for plans/s "
+          "(1.00 = at the floor)")
     return 0
 
 
