@@ -176,12 +176,13 @@ SLOT = Struct.of("Slot", [
 ])
 
 
-def _header_specs(lanes: int, ring: int, log: int, pending: int, layout_hash: int) -> list[tuple]:
+def _header_specs(lanes: int, ring: int, log: int, pending: int) -> list[tuple]:
+    """The header fields; `layout_hash` gets its value once the layout is known."""
     return [
         ("magic", "DWORD", "identity: 16#46534F52 ('FSOR')", PLC, MAGIC),
         ("layout_version", "UINT", "identity: layout version", PLC, VERSION),
         ("lanes", "UINT", "identity: number of lanes (valve output words)", PLC, lanes),
-        ("layout_hash", "DWORD", "identity: CRC-32 of this layout (without this value)", PLC, layout_hash),
+        ("layout_hash", "DWORD", "identity: CRC-32 of this layout (without this value)", PLC, 0),
         ("ring_capacity", "UINT", "identity: plan ring entries", PLC, ring),
         ("fire_log_capacity", "UINT", "identity: fire-log records", PLC, log),
         ("pending_capacity", "UINT", "identity: pending-table slots of the FB", PLC, pending),
@@ -250,8 +251,7 @@ class Layout:
             v = getattr(self, name)
             if not 1 <= v <= 65535:
                 raise ValueError(f"{name}: must be within [1, 65535] (got {v})")
-        specs = _header_specs(self.lanes, self.ring_capacity, self.fire_log_capacity,
-                              self.pending_capacity, 0)
+        specs = _header_specs(self.lanes, self.ring_capacity, self.fire_log_capacity, self.pending_capacity)
         header, off = place(specs)
         set_ = object.__setattr__
         set_(self, "header", header)

@@ -8,14 +8,13 @@ import struct
 
 import pytest
 
+import st_interpreter
 from flexsort_cli import flexsort
 from host.config import load_config
 from plc_logic.codec import Codec, PlanEntry
 from plc_logic.function_block import FBParams, FunctionBlock
 from plc_logic.generate import FILES, GENERATED, scl, sources, st
 from plc_logic.layout import FIRE_RECORD, PLAN_ENTRY, Layout
-
-st_interpreter = pytest.importorskip("st_interpreter")
 
 CFG = load_config()
 LAYOUT = Layout.from_config(CFG)
