@@ -2,9 +2,11 @@
 against its analytic floor.
 
 Figures, each beside its baseline measured in this run:
-- real-time factor of the fast mode (idle scans skipped) over `--hours` of the paper scenario;
-  baseline: the same scenario scanning every 1 ms scan (`sim.every_scan`) over `--every-s`
-  simulated seconds, and the fast mode over the same short span; target >= 200x real time.
+- real-time factor of the fast mode (idle scans skipped) over `--hours` of the paper scenario,
+  with the cameras emulated directly (`vision.depth_frames=false`) and through the real fusion
+  path (depth frames rendered and segmented, NIR lines fused); baseline: the same scenario
+  scanning every 1 ms scan (`sim.every_scan`) over `--every-s` simulated seconds, and the fast mode
+  over the same short span; target >= 200x real time.
 - blow-onset error p50/p99/max (mm) over every blow of the hour; floor: belt speed x half a
   scan + one encoder count + belt speed x valve jitter; target p99 <= 1.5 mm.
 - where the wall time goes: the event loop, the plant's flights.
@@ -31,18 +33,22 @@ def main() -> None:
     ap.add_argument("--hours", type=float, default=1.0, help="simulated hours of the long run (default 1)")
     ap.add_argument("--every-s", type=float, default=60.0, help="simulated seconds of the every-scan baseline")
     ap.add_argument("--scenario", default="paper")
+    ap.add_argument("--no-fusion-hour", action="store_true", help="skip the long run through the fusion path")
     args = ap.parse_args()
     path = resolve_scenario(args.scenario)
 
     # -- baseline: scanning every scan, and the fast mode over the same short span -------------------
-    short = [f"sim.duration_s={args.every_s}"]
+    direct = ["vision.depth_frames=false"]
+    short = [f"sim.duration_s={args.every_s}", *direct]
     every = run(load_config(path, short + ["sim.every_scan=true"]), progress=False)
     fast_short = run(load_config(path, short), progress=False)
     same = all((getattr(every, f) == getattr(fast_short, f)).all() for f in ("fire_flags", "air_on_us", "air_off_us"))
 
-    # -- the long run -------------------------------------------------------------------------------------
-    fly_wall = [0.0]
+    # -- the long runs ------------------------------------------------------------------------------------
+    import hil.harness as harness
+
     real_fly = plant.fly
+    fly_wall = [0.0]
 
     def timed_fly(*a, **k):
         t = time.perf_counter()
@@ -51,13 +57,15 @@ def main() -> None:
         finally:
             fly_wall[0] += time.perf_counter() - t
 
-    plant.fly = timed_fly
-    import hil.harness as harness
-
     harness.plant.fly = timed_fly
-    cfg = load_config(path, [f"sim.duration_s={args.hours * 3600}"])
+    hours = [f"sim.duration_s={args.hours * 3600}"]
+    cfg = load_config(path, hours + direct)
     long = run(cfg, args.scenario, progress=None)
-    plant.fly = harness.plant.fly = real_fly
+    fly_direct = fly_wall[0]
+    fused = None
+    if not args.no_fusion_hour:
+        fused = run(load_config(path, hours), args.scenario, progress=None)
+    harness.plant.fly = real_fly
     m = metrics(long)
 
     def rtf(r) -> float:
@@ -68,24 +76,31 @@ def main() -> None:
     print(f"scenario {args.scenario}: {cfg.belt.speed_mps} m/s, {cfg.belt.lanes} lanes, "
           f"{cfg.feeder.rate_per_lane_hz} pieces/s/lane, scan {cfg.plc.scan_s * 1e3:g} ms")
     print()
-    print(f"{'run':<40} {'sim s':>8} {'wall s':>8} {'x real time':>12} {'FB scans':>10}")
-    print(f"{'every scan (baseline), ' + str(args.every_s) + ' s':<40} {every.sim_us / 1e6:>8.0f} {every.wall_s:>8.2f} "
-          f"{rtf(every):>12.0f} {every.scans:>10}")
-    print(f"{'fast mode, same ' + str(args.every_s) + ' s':<40} {fast_short.sim_us / 1e6:>8.0f} {fast_short.wall_s:>8.2f} "
-          f"{rtf(fast_short):>12.0f} {fast_short.scans:>10}")
-    print(f"{'fast mode, ' + f'{args.hours:g} h':<40} {long.sim_us / 1e6:>8.0f} {long.wall_s:>8.2f} "
-          f"{rtf(long):>12.0f} {long.scans:>10}")
+    print(f"{'run':<46} {'sim s':>8} {'wall s':>8} {'x real time':>12} {'FB scans':>10}")
+    rows = [(f"every scan (baseline), {args.every_s:g} s, direct cameras", every),
+            (f"fast mode, same {args.every_s:g} s, direct cameras", fast_short),
+            (f"fast mode, {args.hours:g} h, direct cameras", long)]
+    if fused is not None:
+        rows.append((f"fast mode, {args.hours:g} h, fusion path", fused))
+    for label, r in rows:
+        print(f"{label:<46} {r.sim_us / 1e6:>8.0f} {r.wall_s:>8.2f} {rtf(r):>12.0f} {r.scans:>10}")
     print(f"  fast vs every-scan over the same span: {fast_short.scans / max(every.scans, 1):.3f} of the scans, "
           f"{rtf(fast_short) / rtf(every):.1f}x faster, same fire log and valve times: {same}")
-    print(f"  target >= 200x real time: {'met' if rtf(long) >= 200 else 'NOT met'}; "
-          f"wall in the plant's flights {fly_wall[0]:.2f} s, the rest (event loop, planner, FB) "
-          f"{long.wall_s - fly_wall[0]:.2f} s")
-    print(f"  pieces {m['pieces']}, gangue {m['gangue']}, blows {m['plans_executed']}, "
+    print(f"  target >= 200x real time, direct cameras: {'met' if rtf(long) >= 200 else 'NOT met'}"
+          + ("" if fused is None else f"; fusion path: {'met' if rtf(fused) >= 200 else 'NOT met'}"))
+    print(f"  direct-camera hour: wall in the plant's flights {fly_direct:.2f} s, the rest (event loop, planner, "
+          f"FB) {long.wall_s - fly_direct:.2f} s")
+    if fused is not None:
+        fm = metrics(fused)
+        print(f"  fusion-path hour: {fused.counters['fusion']['frames']} depth frames, "
+              f"{fused.counters['fusion']['nir']} NIR lines; extra wall {fused.wall_s - long.wall_s:.2f} s; "
+              f"performance {fm['sorting_performance']}, accuracy {fm['sorting_accuracy']}")
+    print(f"  direct-camera hour: pieces {m['pieces']}, gangue {m['gangue']}, blows {m['plans_executed']}, "
           f"performance {m['sorting_performance']}, accuracy {m['sorting_accuracy']}, late {m['late_plans']}")
     print()
-    print(f"{'blow-onset error (mm)':<40} {'p50':>8} {'p99':>8} {'max':>8}")
-    print(f"{'measured over the ' + f'{args.hours:g} h':<40} {o['p50']:>8.3f} {o['p99']:>8.3f} {o['max']:>8.3f}")
-    print(f"{'analytic floor v·scan/2 + 1 count + v·jitter':<40} {'':>8} {floor:>8.3f}")
+    print(f"{'blow-onset error (mm)':<46} {'p50':>8} {'p99':>8} {'max':>8}")
+    print(f"{'measured over the ' + f'{args.hours:g} h':<46} {o['p50']:>8.3f} {o['p99']:>8.3f} {o['max']:>8.3f}")
+    print(f"{'analytic floor v·scan/2 + 1 count + v·jitter':<46} {'':>8} {floor:>8.3f}")
     print(f"  signed bias {m['blow_onset_bias_mm']:+.3f} mm; target p99 <= 1.5 mm: "
           f"{'met' if o['p99'] <= 1.5 else 'NOT met'}")
 

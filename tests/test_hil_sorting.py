@@ -105,3 +105,24 @@ def test_feed_matches_its_config():
         gap = np.diff(x) - (a[1:] + a[:-1]) / 2
         assert gap.min() >= c.feeder.min_gap_m - 1e-9
     assert port_force(c) > 0
+
+
+def test_flexible_through_the_real_fusion_path_loses_nothing():
+    """Depth frames rendered from the fed pieces and NIR lines through host.fusion's Fuser give the
+    same figures as the direct camera emulation, every NIR line meets its depth piece."""
+    sets = ["sim.duration_s=40", "feeder.gangue_fraction=0.5"]
+    fused = run(load_config(PAPER, sets), progress=False)
+    direct = run(load_config(PAPER, sets + ["vision.depth_frames=false"]), progress=False)
+    f, d = metrics(fused), metrics(direct)
+    st = fused.counters["fusion"]
+    assert "fusion" not in direct.counters
+    assert st["frames"] == st["frames_rendered"] > 40 and st["frame_errors"] == 0 and st["errors"] == 0
+    assert st["nir"] == len(fused.pieces) and st["matched"] >= 0.99 * st["nir"]
+    assert f["gangue"] == d["gangue"] > 150
+    assert f["sorting_performance"] >= d["sorting_performance"] - 0.02
+    assert f["sorting_accuracy"] >= d["sorting_accuracy"] - 0.02
+    assert f["sorting_performance"] >= 0.97 and f["late_plans"] == 0
+    # the fused heights drive the plans: they differ from the direct emulation's, piece by piece
+    both = (fused.plans.seq >= 0) & (direct.plans.seq >= 0)
+    assert both.sum() > 150 and not np.array_equal(fused.plans.blow_s[both], direct.plans.blow_s[both])
+    assert np.median(np.abs(fused.plans.blow_s[both] - direct.plans.blow_s[both])) < 0.003
