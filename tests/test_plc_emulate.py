@@ -175,12 +175,19 @@ def test_the_emulator_refuses_writes_to_plc_owned_bytes():
     assert raised and "refused an S7 write of DB100.DBB26 (4 bytes)" in em["stderr"]
 
 
-def test_status_of_a_running_emulator():
+def test_status_and_a_test_blow_on_a_running_emulator():
     with emulator("s7://127.0.0.1:0?db=100") as em:
         proc = flexsort("plc", "status", "--plc", em["url"], "--json")
+        blow = flexsort("plc", "blow", "--plc", em["url"], "--lane", "3", "--ports", "0x30", "--duration", "0.04")
+        after = json.loads(flexsort("plc", "status", "--plc", em["url"], "--json", "--records", "1").stdout)
     doc = json.loads(proc.stdout)
     assert doc["identity"] == "ok" and doc["plc_scanning"] and doc["status"] == ["running", "tripped"]
     assert abs(doc["encoder_pulses_per_s"] / doc["expected_pulses_per_s"] - 1) < 0.25
+    assert blow.returncode == 0, blow.stderr
+    rec = json.loads(blow.stdout)
+    assert rec["outcome"] == "fired" and rec["lane"] == 3 and rec["port_mask"] == 0x30
+    assert 40_000 <= rec["duration_us"] <= 41_000 and 0 <= rec["on_pulse"] - rec["fire_pulse"] < PER_SCAN + 1
+    assert after["records"][0]["seq"] == rec["seq"] and after["header"]["executed"] == 1
 
 
 def _download_and_wait(url: str) -> list:

@@ -72,6 +72,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     stt.add_argument("--json", action="store_true", help="machine-readable JSON")
     stt.set_defaults(func=_status)
 
+    bl = psub.add_parser("blow", help="one test blow on a lane, for commissioning the valves",
+                         description="Publish one entry that opens PORTS of LANE --after seconds of belt travel "
+                                     "from now, for --duration seconds, wait for its fire-log record (heartbeat "
+                                     "going) and print it as a JSON line. Exit 0 when it fired.",
+                         epilog=f"URLs: {URLS}. example: flexsort plc blow --plc s7://192.168.0.10?db=100 "
+                                "--lane 2 --ports 0x00F --duration 0.05")
+    add_config_args(bl)
+    bl.add_argument("--plc", required=True, metavar="URL", help="the PLC")
+    bl.add_argument("--lane", type=int, required=True, help="lane 0..belt.lanes-1")
+    bl.add_argument("--ports", type=lambda v: int(v, 0), required=True, metavar="MASK",
+                    help="port bit mask (bit j = port j of the lane's grid), e.g. 0x3F")
+    bl.add_argument("--duration", type=float, default=0.05, metavar="S", help="blow time (s, default 0.05)")
+    bl.add_argument("--after", type=float, default=0.2, metavar="S",
+                    help="belt travel time from now to the blow (s, default 0.2)")
+    bl.set_defaults(func=_blow)
+
     em = psub.add_parser("emulate", help="run a soft PLC: protocol server + function block + encoder",
                          description="A soft PLC: a protocol server holds the data block, the reference function "
                                      "block scans it every plc.scan_s, the encoder advances at belt.speed_mps. "
@@ -193,6 +209,38 @@ def _warn_watchdog(dl: Downloader, pulses: list[int], cfg: Config, say: Callable
     if later:
         say(f"{later} plans are due more than plc.watchdog_s ({cfg.plc.watchdog_s} s) from now: the PLC's "
             "watchdog skips them once this command's heartbeat stops; use --wait")
+
+
+# --- blow -------------------------------------------------------------------------------------
+def _blow(args: argparse.Namespace) -> int:
+    cfg = config_from_args(args)
+    layout = Layout.from_config(cfg)
+    url = _url(args.plc, cfg)
+    if not 0 <= args.lane < layout.lanes:
+        raise UsageError(f"plc blow: --lane {args.lane} is outside 0..{layout.lanes - 1}")
+    if not 0 < args.ports <= 0xFFFFFFFF:
+        raise UsageError(f"plc blow: --ports {args.ports:#x} must be a non-zero 32-bit mask")
+    if not 0 < args.duration <= cfg.plc.max_duration_s:
+        raise UsageError(f"plc blow: --duration must be within (0, plc.max_duration_s = {cfg.plc.max_duration_s}]")
+    if not 0 < args.after < 60:
+        raise UsageError("plc blow: --after must be within (0, 60) s")
+    say = note("plc blow")
+    dl = Downloader(open_transport(url, cfg.plc.db_number, cfg.plc.timeout_s), layout, cfg, note=say)
+    got = []
+    try:
+        dl.connect()
+        dl.tick()  # a first heartbeat re-arms a tripped watchdog before the blow is due
+        enc = dl.codec.get(dl.transport.read(0, dl.codec.header_size), "encoder")
+        lead = round(args.after * cfg.belt.speed_mps * cfg.encoder.pulses_per_m)
+        dl.run_batch([(args.lane, enc + lead, args.ports, round(args.duration * 1e6), "test-blow")])
+        dl.wait_logged(args.after + args.duration + 5.0, lambda rec, ident: got.append(record_json(rec, ident)))
+    except (DownloadError, TransportError) as e:
+        say(str(e))
+        return 1
+    finally:
+        dl.close()
+    print(json.dumps(got[0]))
+    return 0 if got[0]["outcome"] == "fired" else 1
 
 
 # --- status -----------------------------------------------------------------------------------
