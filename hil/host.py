@@ -4,8 +4,8 @@ plan ring over the link, a heartbeat, all as SimPy processes.
 
 The download follows the PLC contract (DESIGN §4): read `read_index` when the ring may be full
 (a full ring is backpressure: wait, and after `plc.ring_full_timeout_s` drop the plans), write the
-entries (in requests of at most `network.max_request_bytes`), then publish `write_index` in a
-write of its own. One connection: requests wait for their acknowledgement, one at a time, and the
+entries (in requests of at most `network.max_request_bytes`), then publish `write_index` (with a
+heartbeat, as `host.download` does) in a write of its own. One connection: requests wait for their acknowledgement, one at a time, and the
 heartbeat (`plc.heartbeat_s`) shares it.
 """
 from __future__ import annotations
@@ -30,6 +30,7 @@ from plc_logic.codec import PlanEntry
 
 M32 = 0xFFFFFFFF
 _U32 = struct.Struct(">I")
+_PUBLISH = struct.Struct(">II")  # write_index, host_heartbeat (adjacent in the layout)
 
 
 @dataclass
@@ -87,6 +88,7 @@ class Host:
         self.ring_offset = lay.ring.offset
         self.wi_offset = lay.field("write_index").offset
         self.hb_offset = lay.field("host_heartbeat").offset
+        assert self.hb_offset == self.wi_offset + 4, "a publish writes write_index and host_heartbeat together"
         self.max_request = max(self.stride, cfg.network.max_request_bytes // self.stride * self.stride)
         self.compute_us = round(cfg.host.compute_s * US)
         self.heartbeat_us = max(1, round(cfg.plc.heartbeat_s * US))
@@ -207,5 +209,7 @@ class Host:
                 size = min(len(data) - pos, room, self.max_request)
                 yield from self._write(self.ring_offset + slot * self.stride, data[pos:pos + size])
                 pos += size
-            yield from self._write(self.wi_offset, _U32.pack(self.write_index & M32))
+            # publish: write_index and a heartbeat in one write, as host.download does
+            self.heartbeat = (self.heartbeat + 1) & M32
+            yield from self._write(self.wi_offset, _PUBLISH.pack(self.write_index & M32, self.heartbeat))
             log.published_us[pieces] = env.now
