@@ -245,6 +245,17 @@ def _ellipse_fill(m: np.ndarray, area: int) -> float:
     return float(area / (4 * np.pi * np.sqrt(max(det, 1e-12))))
 
 
+def _dilate8(a: np.ndarray) -> np.ndarray:
+    """Binary dilation by one pixel, 8-connected (cheaper than ndimage's for small arrays)."""
+    out = a.copy()
+    out[1:] |= a[:-1]
+    out[:-1] |= a[1:]
+    col = out.copy()
+    out[:, 1:] |= col[:, :-1]
+    out[:, :-1] |= col[:, 1:]
+    return out
+
+
 def _flood(image: np.ndarray, markers: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Marker watershed of `image` (4-connected, lowest first) inside `mask`; int32 labels."""
     if _watershed_raveled is None:
@@ -569,24 +580,22 @@ class DepthSegmenter:
         markers = np.zeros(zq.shape, dtype=np.int32)
         for j, p in enumerate(peaks, start=1):
             markers[p] = j
-        wq = _flood(-zq, markers, mq)
-        n = len(peaks)
-        for j in range(1, n + 1):  # a label keeps only its largest piece
-            comp, nc = ndimage.label(wq == j, structure=_EIGHT)
-            if nc > 1:
-                sizes = np.bincount(comp.ravel())
-                sizes[0] = 0
-                wq[(comp > 0) & (comp != int(np.argmax(sizes)))] = 0
-        hi = ndimage.maximum_filter(wq, size=3, mode="constant")
-        lo = ndimage.minimum_filter(np.where(mq, wq, n + 1), size=3, mode="constant", cval=n + 1)
-        band_q = mq & (hi != lo) & (wq > 0)
+        wq = _flood(-zq, markers, mq)  # each label is 4-connected to its marker by construction
+        # band: blocks with a 4-neighbour of another label; ring: the blocks around the band
+        band_q = np.zeros_like(mq)
+        d = (wq[1:] != wq[:-1]) & (wq[1:] > 0) & (wq[:-1] > 0)
+        band_q[1:] |= d
+        band_q[:-1] |= d
+        d = (wq[:, 1:] != wq[:, :-1]) & (wq[:, 1:] > 0) & (wq[:, :-1] > 0)
+        band_q[:, 1:] |= d
+        band_q[:, :-1] |= d
         rows, cols = m.shape
         up = lambda a: np.repeat(np.repeat(a, 2, axis=0), 2, axis=1)[:rows, :cols]  # noqa: E731
         ws = up(wq)
         ws[~m] = 0
         if band_q.any():
             band = up(band_q) & m
-            ring = up(ndimage.binary_dilation(band_q, structure=_EIGHT) & ~band_q) & m
+            ring = up(_dilate8(band_q) & ~band_q) & m
             rr = np.flatnonzero(ring.any(axis=1) | band.any(axis=1))
             cc = np.flatnonzero(ring.any(axis=0) | band.any(axis=0))
             box = (slice(rr[0], rr[-1] + 1), slice(cc[0], cc[-1] + 1))

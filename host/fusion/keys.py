@@ -52,7 +52,7 @@ KEYS: list[Key] = [
         "piece height h = this percentile of its heights, averaged over 2x2 pixel blocks against noise", _percentile),
     Key("fusion", "split_depth_m", float, 0.003,
         "touching pieces are split where the height dips at least this far below the lower of two peaks (m)", positive),
-    Key("fusion", "peak_spacing_m", float, 0.02, "height peaks closer than this are one piece's (m)", positive),
+    Key("fusion", "peak_spacing_m", float, 0.03, "height peaks closer than half this are one piece's (m)", positive),
     Key("fusion", "gate_m", float, 0.04, "largest centre distance at which a NIR detection and a depth piece can match (m)", positive),
     Key("fusion", "size_weight", float, 0.25, "weight of the box-size difference (|Δa|+|Δb|) in the matching cost", non_negative),
     Key("fusion", "nir_wait_m", float, 0.15,
