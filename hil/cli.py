@@ -30,12 +30,20 @@ def register(sub: argparse._SubParsersAction) -> None:
                                       "air used, real-time factor.",
                           epilog="examples: flexsort hil run paper\n"
                                  "          flexsort hil run paper --set host.strategy=nir-fixed --json\n"
-                                 "          flexsort hil run config/scenarios/belt-2.5.toml --report out/",
+                                 "          flexsort hil run config/scenarios/belt-2.5.toml --report out/\n"
+                                 "          flexsort hil run paper --set sim.duration_s=10 --realtime "
+                                 "--listen modbus+tcp://127.0.0.1:0",
                           formatter_class=argparse.RawDescriptionHelpFormatter)
     run.add_argument("scenario", nargs="?", metavar="SCENARIO", help=scenario_help)
     add_config_args(run)
     run.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     run.add_argument("--report", metavar="DIR", help="write metrics.json, pieces.csv and plots (PNG) into DIR")
+    run.add_argument("--realtime", action="store_true",
+                     help="run in wall-clock time against the soft PLC of `flexsort plc emulate` over a real "
+                          "protocol (the host's real downloader, S7 or Modbus TCP on loopback)")
+    run.add_argument("--listen", metavar="URL",
+                     help="with --realtime: where the soft PLC serves (default s7://127.0.0.1:0?db=plc.db_number, "
+                          "a free port; or modbus+tcp://127.0.0.1:0?unit=1)")
     _progress_args(run)
     run.set_defaults(func=_run)
 
@@ -96,7 +104,15 @@ def _run(args: argparse.Namespace) -> int:
     from hil.metrics import metrics, summary
 
     cfg, name = scenario_config(args)
-    result = run(cfg, name, progress=args.progress, trace=8 if args.report else 0)
+    trace = 8 if args.report else 0
+    if args.listen and not args.realtime:
+        raise UsageError("hil run: --listen needs --realtime")
+    if args.realtime:
+        from hil.realtime import run_realtime
+
+        result = run_realtime(cfg, name, args.listen, progress=args.progress, trace=trace)
+    else:
+        result = run(cfg, name, progress=args.progress, trace=trace)
     m = metrics(result)
     if args.report:
         from hil.report import write_report

@@ -22,6 +22,7 @@ from hil.network import Link
 from hil.plc import SoftPlc
 from hil.valves import Blows, ValveBank
 from host.config import Config
+from plc_logic.codec import FireRecord
 from plc_logic.layout import FLAG
 
 TAIL_S = 1.5  # after the last piece leaves the edge: every blow is over, every piece has landed
@@ -62,7 +63,7 @@ def _streams(seed: int) -> dict[str, np.random.Generator]:
     return {n: np.random.default_rng(s) for n, s in zip(names, np.random.SeedSequence(seed).spawn(len(names)))}
 
 
-def _deliver(env: simpy.Environment, arrivals: list[tuple[int, str, object]], store: simpy.Store):
+def deliver(env: simpy.Environment, arrivals: list[tuple[int, str, object]], store: simpy.Store):
     """The cameras' output reaching the host, in arrival order: ("nir", piece ids) per NIR frame,
     ("depth", encoder at capture) per depth frame."""
     for at, kind, item in arrivals:
@@ -71,17 +72,28 @@ def _deliver(env: simpy.Environment, arrivals: list[tuple[int, str, object]], st
         store.put((kind, item))
 
 
-def run(cfg: Config, scenario: str = "", progress: bool | None = None, trace: int = 0) -> Run:
-    """Run the scenario `cfg`; `progress` None: a bar on a terminal only; `trace`: keep the
-    flight paths of that many gangue for the plots."""
+@dataclass
+class Setup:
+    """What a run is made of before the event loop: the feed, what the cameras will report, when."""
+
+    cfg: Config
+    rng: dict[str, np.random.Generator]
+    belt: Belt
+    pieces: Pieces
+    det: vision.Detections
+    t_edge: np.ndarray  # µs at which each piece's centre passes the discharge edge
+    end_us: int
+    arrivals: list[tuple[int, str, object]]
+    depth: DepthPath | None
+    wall0: float
+
+
+def prepare(cfg: Config) -> Setup:
     wall0 = time.perf_counter()
     rng = _streams(cfg.sim.seed)
     belt = Belt(cfg)
     pieces = feeder.generate(cfg, rng["feed"])
     det = vision.observe(cfg, belt, pieces, rng["vision"])
-    env = simpy.Environment()
-    valves = ValveBank(cfg, rng["valves"])
-    plc = SoftPlc(env, cfg, belt, valves)
     t_edge = belt.time_at_travel(pieces.s_cam_m + cfg.geometry.camera_to_discharge_m)
     end_us = int(max(cfg.sim.duration_s * US, float(np.max(t_edge, initial=0.0))) + TAIL_S * US)
     arrivals = [(at, "nir", idx) for at, idx in vision.frame_batches(det)]
@@ -90,10 +102,30 @@ def run(cfg: Config, scenario: str = "", progress: bool | None = None, trace: in
         depth = DepthPath(cfg, belt, pieces, det, rng["depth"])
         arrivals += [(at, "depth", enc) for at, enc in depth.frame_arrivals(end_us, rng["depth"])]
         arrivals.sort(key=lambda a: (a[0], a[1] == "nir"))
-    host = Host(env, cfg, plc, Link(cfg, rng["network"]), pieces.lane, det, depth)
-    env.process(_deliver(env, arrivals, host.frames))
-    _advance(env, end_us, progress)
-    # -- the fire log per piece ---------------------------------------------------------------
+    return Setup(cfg, rng, belt, pieces, det, t_edge, end_us, arrivals, depth, wall0)
+
+
+def run(cfg: Config, scenario: str = "", progress: bool | None = None, trace: int = 0) -> Run:
+    """Run the scenario `cfg` in virtual time; `progress` None: a bar on a terminal only;
+    `trace`: keep the flight paths of that many gangue for the plots."""
+    s = prepare(cfg)
+    env = simpy.Environment()
+    valves = ValveBank(cfg, s.rng["valves"])
+    plc = SoftPlc(env, cfg, s.belt, valves)
+    host = Host(env, cfg, plc, Link(cfg, s.rng["network"]), s.pieces.lane, s.det, s.depth)
+    env.process(deliver(env, s.arrivals, host.frames))
+    advance(env, s.end_us, progress)
+    fb = plc.fb
+    counters = {"executed": fb.executed, "late": fb.late, "overflow": fb.overflow, "clamped": fb.clamped,
+                "rejected": fb.rejected, "watchdog_trips": fb.watchdog_trips, "requests": host.requests,
+                "lost_segments": host.link.lost}
+    return finish(s, scenario, host, plc.records, valves, counters, plc.scans, trace)
+
+
+def finish(s: Setup, scenario: str, host: Host, records: dict[int, tuple[FireRecord, int]], valves: ValveBank,
+           counters: dict, scans: int, trace: int) -> Run:
+    """The fire log per piece, the blow onsets, the flights: the Run of an event loop."""
+    cfg, belt, pieces, det = s.cfg, s.belt, s.pieces, s.det
     n = len(pieces)
     flags = np.full(n, -1, dtype=np.int64)
     on_pulse = np.zeros(n, dtype=np.int64)
@@ -103,7 +135,7 @@ def run(cfg: Config, scenario: str = "", progress: bool | None = None, trace: in
     off_scan = np.full(n, -1, dtype=np.int64)
     air_on = np.full(n, -1, dtype=np.int64)
     air_off = np.full(n, -1, dtype=np.int64)
-    for seq, (rec, t_log) in plc.records.items():
+    for seq, (rec, t_log) in records.items():
         i = host.seq_piece.get(seq)
         if i is None:
             continue
@@ -118,25 +150,22 @@ def run(cfg: Config, scenario: str = "", progress: bool | None = None, trace: in
     ideal = det.travel_m[fired] + host.log.lead_m[fired]
     onset[fired] = (belt.travel_m(air_on[fired]) - ideal) * 1e3
     # -- the flights ----------------------------------------------------------------------------
-    r = rng["plant"]
-    v_leave = belt.speed_mps(t_edge) * cfg.plant.edge_speed_factor * (1 + cfg.plant.edge_speed_sigma * r.standard_normal(n))
+    r = s.rng["plant"]
+    v_leave = belt.speed_mps(s.t_edge) * cfg.plant.edge_speed_factor * (1 + cfg.plant.edge_speed_sigma * r.standard_normal(n))
     blows = valves.blows()
     g = np.flatnonzero(pieces.gangue & (air_on >= 0))[:trace]
-    flight = plant.fly(cfg, t_edge, v_leave, pieces.lane, pieces.a_m, pieces.b_m, pieces.h_m, pieces.y_m,
+    flight = plant.fly(cfg, s.t_edge, v_leave, pieces.lane, pieces.a_m, pieces.b_m, pieces.h_m, pieces.y_m,
                        pieces.mass_kg, blows, r, trace=tuple(g.tolist()))
-    fb = plc.fb
-    counters = {"executed": fb.executed, "late": fb.late, "overflow": fb.overflow, "clamped": fb.clamped,
-                "rejected": fb.rejected, "watchdog_trips": fb.watchdog_trips, "requests": host.requests,
-                "lost_segments": host.link.lost, "dropped": int(host.log.dropped.sum()),
-                "plan_errors": len(host.log.error)}
-    if depth is not None:
-        counters["fusion"] = depth.fuser.stats.as_dict() | {"frames_rendered": depth.frames, "errors": len(depth.errors)}
-    return Run(cfg, scenario, pieces, det, host.log, t_edge.astype(np.int64), v_leave, flight, blows, flags, on_pulse,
-               off_pulse, duration, on_scan, off_scan, air_on, air_off, onset, end_us,
-               time.perf_counter() - wall0, plc.scans, counters, valves.air_nl(), belt)
+    counters = dict(counters, dropped=int(host.log.dropped.sum()), plan_errors=len(host.log.error))
+    if s.depth is not None:
+        counters["fusion"] = s.depth.fuser.stats.as_dict() | {"frames_rendered": s.depth.frames,
+                                                               "errors": len(s.depth.errors)}
+    return Run(cfg, scenario, pieces, det, host.log, s.t_edge.astype(np.int64), v_leave, flight, blows, flags,
+               on_pulse, off_pulse, duration, on_scan, off_scan, air_on, air_off, onset, s.end_us,
+               time.perf_counter() - s.wall0, scans, counters, valves.air_nl(), belt)
 
 
-def _advance(env: simpy.Environment, end_us: int, progress: bool | None) -> None:
+def advance(env: simpy.Environment, end_us: int, progress: bool | None) -> None:
     """env.run to `end_us`, with a progress bar (simulated seconds) on a terminal."""
     show = sys.stderr.isatty() if progress is None else progress
     if not show:

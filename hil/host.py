@@ -26,7 +26,8 @@ from hil.vision import Detections
 if TYPE_CHECKING:
     from hil.depth_path import DepthPath
 from host.config import Config
-from plc_logic.codec import PlanEntry
+from plc_logic.codec import Codec, PlanEntry
+from plc_logic.layout import Layout
 
 M32 = 0xFFFFFFFF
 _U32 = struct.Struct(">I")
@@ -71,8 +72,9 @@ class PlanLog:
 class Host:
     """The host service of the rig."""
 
-    def __init__(self, env: simpy.Environment, cfg: Config, plc: SoftPlc, link: Link,
-                 lanes: np.ndarray, det: Detections, depth: "DepthPath | None" = None):
+    def __init__(self, env: simpy.Environment, cfg: Config, plc: SoftPlc | None, link: Link | None,
+                 lanes: np.ndarray, det: Detections, depth: "DepthPath | None" = None,
+                 layout: Layout | None = None):
         self.env, self.cfg, self.plc, self.link = env, cfg, plc, link
         self.lanes = lanes
         self.det = det
@@ -82,7 +84,8 @@ class Host:
         self.seq_piece: dict[int, int] = {}
         self.frames = simpy.Store(env)
         self.conn = simpy.Resource(env, capacity=1)
-        lay = plc.layout
+        lay = layout if layout is not None else plc.layout
+        self.codec = Codec(lay)
         self.capacity = lay.ring_capacity
         self.stride = lay.ring.stride
         self.ring_offset = lay.ring.offset
@@ -177,6 +180,11 @@ class Host:
             if ok:
                 yield from self.download(ok)
 
+    def _entry(self, i: int, seq: int) -> PlanEntry:
+        log = self.log
+        return PlanEntry(seq, int(log.lane[i]), int(log.fire_pulse[i]), int(log.port_mask[i]),
+                         max(1, round(float(log.blow_s[i]) * US)))
+
     def download(self, pieces: list[int]):
         """Entries for `pieces` into the ring, then write_index (DESIGN §4)."""
         env, log = self.env, self.log
@@ -198,9 +206,8 @@ class Host:
                 self.write_index += 1
                 log.seq[i] = seq
                 self.seq_piece[seq] = i
-                entries.append(PlanEntry(seq, int(log.lane[i]), int(log.fire_pulse[i]), int(log.port_mask[i]),
-                                         max(1, round(float(log.blow_s[i]) * US))))
-            data = self.plc.codec.encode_entries(entries)
+                entries.append(self._entry(i, seq))
+            data = self.codec.encode_entries(entries)
             first = entries[0].seq
             pos = 0
             while pos < len(data):  # contiguous ring slots, split at the ring's end and per request

@@ -78,6 +78,8 @@ def test_user_errors_are_one_line(capsys, tmp_path):
     assert_user_error(flexsort_here(capsys, "hil", "run", "paper", "--set", "host.strategy=magic"), "host.strategy")
     assert_user_error(flexsort_here(capsys, "hil", "run", "paper", "--set", "bins.gangue_max_m=0.5"), "bins.gangue_max_m")
     assert_user_error(flexsort_here(capsys, "hil", "run", "paper", "--config", "paper"), "SCENARIO")
+    assert_user_error(flexsort_here(capsys, "hil", "run", "paper", "--listen", "s7://127.0.0.1:0"), "--realtime")
+    assert_user_error(flexsort_here(capsys, "hil", "run", "paper", "--realtime", "--listen", "ftp://x"), "ftp")
     assert_user_error(flexsort_here(capsys, "hil", "run", "paper", "--set", "feeder.rate_per_lane_hz=40",
                                     "--set", "sim.duration_s=1"), "feeder.rate_per_lane_hz")
     blocked = tmp_path / "file"
