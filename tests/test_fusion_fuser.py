@@ -8,6 +8,7 @@ import pytest
 
 from host.config import load_config
 from host.fusion.fuser import Fuser
+from host.fusion.keys import decide_by_m
 from host.fusion.render import DepthRenderer, make_scene, run_scene, score
 from host.plan_stream import LinePlanner
 from host.planner import Planner
@@ -75,7 +76,7 @@ def test_two_camera_offset_is_what_aligns_them():
 
 @pytest.mark.parametrize("offset", [0.20, 0.90])
 def test_other_camera_positions(offset):
-    cfg = CFG.with_values({"depth_camera.offset_m": offset, "fusion.decide_by_m": 1.4})
+    cfg = CFG.with_values({"depth_camera.offset_m": offset})
     scene = make_scene(cfg, n=100, touching=0.4, fps=30, seed=4)
     s = score(scene, run_scene(scene, Fuser(cfg), DepthRenderer(cfg, noise_m=0.001, seed=2)))
     assert s.association >= 0.98
@@ -159,8 +160,20 @@ def test_dead_depth_camera_nir_gangue_is_decided_by_the_deadline():
         records += res
     records += fuser.flush()  # the NIR lines after the last frame
     assert {r["id"] for r in records} == {p.id for p in scene.pieces}
-    assert max(late) <= CFG.fusion.decide_by_m + 0.05  # within one frame step of the deadline
+    assert max(late) <= decide_by_m(CFG) + 0.05  # within one frame step of the deadline
     assert fuser.stats.nir_only > 10
+
+
+def test_default_deadline_follows_the_depth_view_and_the_discharge():
+    assert decide_by_m(CFG) == pytest.approx(CFG.depth_camera.offset_m + 0.45 + 0.15)
+    short = CFG.with_values({"geometry.camera_to_discharge_m": 1.0, "depth_camera.offset_m": 0.4})
+    assert decide_by_m(short) == pytest.approx(0.95)
+    assert decide_by_m(CFG.with_values({"fusion.decide_by_m": 1.3})) == 1.3
+    from host.config import ConfigError
+
+    for bad in ({"fusion.decide_by_m": 1.6}, {"fusion.decide_by_m": 0.9}, {"fusion.decide_by_m": 0.1}):
+        with pytest.raises(ConfigError, match="fusion"):
+            CFG.with_values(bad)
 
 
 def test_coal_lines_can_be_left_out():

@@ -27,6 +27,7 @@ import numpy as np
 
 from host.config import Config
 from host.fusion.associate import match
+from host.fusion.keys import decide_by_m
 from host.fusion.depth import DepthCamera, DepthPiece, DepthSegmenter, FrameError, SegmentParams
 from host.fusion.nir import NirDetection, NirError, NirHeartbeat, NirParser
 
@@ -86,7 +87,7 @@ class Fuser:
         self.ppm = cfg.encoder.pulses_per_m
         self.lanes, self.lane_width = cfg.belt.lanes, cfg.belt.lane_width_m
         self.gate, self.size_weight = f.gate_m, f.size_weight
-        self.nir_wait, self.decide_by = f.nir_wait_m, f.decide_by_m
+        self.nir_wait, self.decide_by = f.nir_wait_m, decide_by_m(cfg)
         self.policy, self.emit_coal, self.h_ratio = f.policy, f.emit_coal, f.nir_only_h_ratio
         self.camera = DepthCamera.from_config(cfg)
         self.segmenter = DepthSegmenter(self.camera, SegmentParams.from_config(cfg, self.camera))

@@ -57,18 +57,36 @@ KEYS: list[Key] = [
     Key("fusion", "size_weight", float, 0.25, "weight of the box-size difference (|Δa|+|Δb|) in the matching cost", non_negative),
     Key("fusion", "nir_wait_m", float, 0.15,
         "a NIR detection arrives at the latest when its piece's centre is this far past the NIR view line (m)", non_negative),
-    Key("fusion", "decide_by_m", float, 1.20,
-        "every detection is decided (fused or planned alone) at the latest when its centre is this far past the NIR view line (m)",
-        positive),
+    Key("fusion", "decide_by_m", float, None,
+        "every detection is decided (fused or planned alone) at the latest when its centre is this far past the NIR "
+        "view line (m); unset: 0.15 m past the depth view's downstream edge (or past nir_wait_m + gate_m, if later), "
+        "at most geometry.camera_to_discharge_m − 0.05 m",
+        positive, optional=True),
     Key("fusion", "nir_only_h_ratio", float, 0.5, "height assumed for a gangue planned from NIR alone, as a share of min(a, b)", positive),
     Key("fusion", "emit_coal", bool, True, "also emit coal detections (the planner answers them with no plan)"),
 ]
 
 
+def decide_by_m(cfg: Config) -> float:
+    """The effective fusion.decide_by_m (its default follows the depth view and the discharge)."""
+    if cfg.fusion.decide_by_m is not None:
+        return cfg.fusion.decide_by_m
+    d = cfg.depth_camera
+    view_end = d.offset_m + d.rows * d.pixel_along_m / 2
+    latest = max(view_end, cfg.fusion.nir_wait_m + cfg.fusion.gate_m)
+    return min(latest + 0.15, cfg.geometry.camera_to_discharge_m - 0.05)
+
+
 @validator
 def _check_fusion(cfg: Config) -> None:
-    """Cross-key checks: the deadline lies before the discharge; thresholds are ordered."""
+    """Cross-key checks: a deadline set by hand lies beyond the depth view and before the
+    discharge, after the NIR wait; the height thresholds are ordered."""
     f, d = cfg.fusion, cfg.depth_camera
+    if d.min_height_m >= d.max_height_m:
+        raise ConfigError(f"depth_camera.min_height_m: {d.min_height_m} m must be less than "
+                          f"depth_camera.max_height_m ({d.max_height_m} m)")
+    if f.decide_by_m is None:
+        return
     if f.decide_by_m >= cfg.geometry.camera_to_discharge_m:
         raise ConfigError(f"fusion.decide_by_m: {f.decide_by_m} m must be less than "
                           f"geometry.camera_to_discharge_m ({cfg.geometry.camera_to_discharge_m} m)")
@@ -78,6 +96,3 @@ def _check_fusion(cfg: Config) -> None:
     if f.decide_by_m <= view_end:
         raise ConfigError(f"fusion.decide_by_m: {f.decide_by_m} m must lie beyond the depth view's downstream edge "
                           f"({view_end:.3f} m = depth_camera.offset_m + rows·pixel_along_m/2)")
-    if d.min_height_m >= d.max_height_m:
-        raise ConfigError(f"depth_camera.min_height_m: {d.min_height_m} m must be less than "
-                          f"depth_camera.max_height_m ({d.max_height_m} m)")
