@@ -138,9 +138,14 @@ class Planner:
         i = np.rint(aspect / (aspect + 1.0) * d).astype(np.int64)
         j = d - i
         lead = cfg.geometry.camera_to_discharge_m - x_m + x0 - model.v0 * nz.open_latency_s
+        counts = lead * cfg.encoder.pulses_per_m
+        far = ~(np.abs(counts) < 2 ** 31)  # no signed 32-bit count tells where it is
         pulse = wrap_int32(np.asarray(encoder, dtype=np.int64)
-                           + np.rint(lead * cfg.encoder.pulses_per_m).astype(np.int64))
+                           + np.rint(np.where(far, 0.0, counts)).astype(np.int64))
         error: list = [None] * len(a)
+        for k in np.flatnonzero(far):
+            error[k] = (f"x_m: {float(x_m[k])} m puts the fire pulse {float(counts[k]):.4g} counts "
+                        "away, beyond a signed 32-bit encoder count")
         for k in np.flatnonzero(unreachable | np.isnan(f_star)):
             error[k] = (f"target {target} m is reached without a blow "
                         f"(unblown x_r = {float(model.xr_unblown(h[k])):.4f} m)")

@@ -190,3 +190,17 @@ def test_fire_pulse_by_hand_and_its_wrap():
 def test_wrap_int32_is_twos_complement(v):
     w = int(wrap_int32(np.array([v]))[0])
     assert -2 ** 31 <= w < 2 ** 31 and (w - v) % 2 ** 32 == 0
+
+
+def test_fire_pulse_beyond_32_bits_is_an_error():
+    # 10000 pulses/m: x_m = −300 km is 3e9 counts ahead, past what a DINT can say
+    one = np.array([0.1])
+    with np.errstate(all="raise"):
+        p = PLANNER.plan(np.full(3, 0.1), np.full(3, 0.1), np.full(3, 0.1),
+                         np.array([0.1, -3e5, 1e20]), np.zeros(3, dtype=np.int64))
+    assert p.error[0] is None
+    assert "x_m" in p.error[1] and "32-bit" in p.error[1]
+    assert "x_m" in p.error[2]
+    # x_m = −200 km: (1.5 + 200000 + 0.3604115 − 0.0056)·10000 = 2000018548 counts, still a DINT
+    near = PLANNER.plan(one, one, one, np.array([-2.0e5]), np.array([0]))
+    assert near.error[0] is None and int(near.fire_pulse[0]) == 2000018548
