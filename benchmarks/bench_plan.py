@@ -19,6 +19,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -55,27 +56,44 @@ def detections(n: int, seed: int = 1) -> list[str]:
     return out
 
 
-def baseline(lines: list[str]) -> tuple[float, list[str]]:
+@dataclass
+class Took:
+    """Wall-clock and CPU seconds of one run (CPU time is what counts on a shared machine)."""
+
+    wall: float
+    cpu: float
+
+    def best(self, other: "Took") -> "Took":
+        return Took(min(self.wall, other.wall), min(self.cpu, other.cpu))
+
+
+def baseline(lines: list[str]) -> tuple[Took, list[str]]:
     cfg = load_config()
     ref = RefLine.from_config(cfg)
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     out = [plan_line(ref, line, cfg.belt.lanes, cfg.material.max_size_m) for line in lines]
-    return time.perf_counter() - t, out
+    return Took(time.perf_counter() - t, time.process_time() - c), out
 
 
-def flexsort_file(path: str) -> tuple[float, bytes]:
-    t = time.perf_counter()
-    proc = subprocess.run(COMMAND + ["plan", path], capture_output=True, cwd=ROOT, check=True)
-    return time.perf_counter() - t, proc.stdout
+def flexsort_file(path: str, out_path: str) -> Took:
+    """`flexsort plan FILE > out_path`; its wall time and the CPU time of the process."""
+    with open(out_path, "wb") as out:
+        t = time.perf_counter()
+        proc = subprocess.Popen(COMMAND + ["plan", path], stdout=out, cwd=ROOT)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    assert proc.returncode == 0, proc.returncode
+    return Took(wall, usage.ru_utime + usage.ru_stime)
 
 
-def in_process(lines: list[str]) -> float:
+def in_process(lines: list[str]) -> Took:
     planner = LinePlanner(Planner(load_config()))
     raw = [line.encode() for line in lines]
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     for k in range(0, len(raw), 1 << 14):
         planner.plan_lines(raw[k:k + (1 << 14)])
-    return time.perf_counter() - t
+    return Took(time.perf_counter() - t, time.process_time() - c)
 
 
 def lone_line_latency(cmd: list[str], lines: list[str], warmup: int = 5) -> list[float]:
@@ -112,22 +130,21 @@ def main() -> int:
 
     lines = detections(args.lines)
     few = lines[: args.baseline_lines]
-    with tempfile.NamedTemporaryFile("w", suffix=".jsonl", delete=False) as f:
-        f.write("\n".join(lines) + "\n")
-        path = f.name
-    load = os.getloadavg()[0]
-    try:
-        # interleaved rounds, best of each: other work on the machine hits both alike
-        t_cli = t_base = t_mem = empty = math.inf
+    inf = Took(math.inf, math.inf)
+    with tempfile.TemporaryDirectory() as tmp:
+        path, out_path = os.path.join(tmp, "in.jsonl"), os.path.join(tmp, "out.jsonl")
+        with open(path, "w") as f:
+            f.write("\n".join(lines) + "\n")
+        load = os.getloadavg()[0]
+        # interleaved rounds, best of each: other work on the machine hits all alike
+        cli = base = mem = empty = inf
         for _ in range(args.rounds):
-            empty = min(empty, flexsort_file(os.devnull)[0])
-            t, out = flexsort_file(path)
-            t_cli = min(t_cli, t)
-            t, base_out = baseline(few)
-            t_base = min(t_base, t)
-            t_mem = min(t_mem, in_process(lines))
-    finally:
-        os.unlink(path)
+            empty = empty.best(flexsort_file(os.devnull, out_path))
+            cli = cli.best(flexsort_file(path, out_path))
+            took, base_out = baseline(few)
+            base = base.best(took)
+            mem = mem.best(in_process(lines))
+        out = open(out_path, "rb").read()
     n_out = out.count(b"\n")
     assert n_out == len(lines), (n_out, len(lines))
 
@@ -141,19 +158,20 @@ def main() -> int:
         else:
             assert ("error" in pa) == ("error" in pb) and pa.get("id") == pb.get("id")
 
-    base_rate = len(few) / t_base
-    cli_rate = len(lines) / t_cli
-    cli_net = len(lines) / max(t_cli - empty, 1e-9)
-    mem_rate = len(lines) / t_mem
-    print(f"lines: flexsort {len(lines)}, baseline {len(few)} (75% gangue, 20% coal, 5% bad); "
-          f"best of {args.rounds} interleaved rounds; load average at start {load:.2f} on {os.cpu_count()} cores")
-    print(f"baseline (per-line json + scipy brentq)      {base_rate:12,.0f} lines/s")
-    print(f"flexsort plan FILE (subprocess, with start)  {cli_rate:12,.0f} lines/s   "
-          f"ratio {cli_rate / base_rate:6.1f}x  (target >= 10x)")
-    print(f"flexsort plan FILE (start-up {empty * 1e3:.0f} ms excluded) {cli_net:12,.0f} lines/s   "
-          f"ratio {cli_net / base_rate:6.1f}x")
-    print(f"LinePlanner in process                       {mem_rate:12,.0f} lines/s   "
-          f"ratio {mem_rate / base_rate:6.1f}x")
+    net = Took(max(cli.wall - empty.wall, 1e-9), max(cli.cpu - empty.cpu, 1e-9))
+    rate = {name: (n / t.wall, n / t.cpu) for name, n, t in (
+        ("base", len(few), base), ("cli", len(lines), cli), ("net", len(lines), net),
+        ("mem", len(lines), mem))}
+    print(f"lines: flexsort {len(lines)}, baseline {len(few)} (75% gangue, 20% coal, 5% bad); best of "
+          f"{args.rounds} interleaved rounds; load average {load:.2f} at start on {os.cpu_count()} cores")
+    print(f"{'':46}{'wall lines/s':>14}{'ratio':>8}{'CPU lines/s':>14}{'ratio':>8}")
+    for name, label in (("base", "baseline (per-line json + scipy brentq)"),
+                        ("cli", "flexsort plan FILE (subprocess, with start-up)"),
+                        ("net", f"flexsort plan FILE (start-up {empty.wall * 1e3:.0f} ms excluded)"),
+                        ("mem", "LinePlanner in process")):
+        w, c = rate[name]
+        print(f"{label:46}{w:14,.0f}{w / rate['base'][0]:7.1f}x{c:14,.0f}{c / rate['base'][1]:7.1f}x")
+    print("throughput target: >= 10x the baseline")
 
     lone = detections(args.lone + 5, seed=2)
     lat = sorted(lone_line_latency(COMMAND + ["plan"], lone))
@@ -166,8 +184,11 @@ def main() -> int:
           f"p99 {pct(lat, 99):.2f} ms, max {lat[-1] * 1e3:.2f} ms over {len(lat)} lines (target < 10 ms)")
     print(f"lone line latency, cat (pipe floor): median {statistics.median(floor) * 1e3:.2f} ms, "
           f"p99 {pct(floor, 99):.2f} ms")
-    ok = cli_rate / base_rate >= 10 and pct(lat, 99) < 10
-    print("targets met" if ok else "TARGETS NOT MET")
+    for basis, k in (("wall", 0), ("CPU", 1)):
+        ratio = rate["cli"][k] / rate["base"][k]
+        print(f"flexsort plan with start-up, {basis} time: {ratio:.1f}x the baseline "
+              f"({'meets' if ratio >= 10 else 'SHORT OF'} 10x)")
+    print(f"lone-line p99 {pct(lat, 99):.2f} ms ({'meets' if pct(lat, 99) < 10 else 'SHORT OF'} < 10 ms)")
     return 0
 
 

@@ -93,12 +93,15 @@ class Validator:
 
 
 def error_line(line_no: int, message: str, ident: Any = None, has_id: bool = False) -> str:
-    out: dict[str, Any] = {"id": ident} if has_id else {}
-    out["line"] = line_no
-    out["error"] = message
-    return json.dumps(out)
+    """`{"id" (when the line had one), "line", "error"}` as json.dumps writes it."""
+    text = f'"line": {int(line_no)}, "error": {encode_basestring_ascii(message)}}}'
+    return ("{" if not has_id else '{"id": ' + _id_json(ident) + ", ") + text
 
 
+_BATCH = 4096  # lines planned as one batch at most
+_UNSURE = object()
+_ECHOED = ("id", "class", "lane", "encoder")  # read from a line other than as a float
+_BIG = 2.0 ** 63
 _SCAN = make_scanner(json.JSONDecoder())  # the C scanner behind json.loads
 _WS = WHITESPACE.match
 _NUMBER = (int, float)
@@ -235,32 +238,59 @@ class LinePlanner:
 
     def plan_lines(self, lines: list[bytes | str]) -> list[str]:
         """The output lines (JSON, no newline) for `lines`, in order; blank lines are skipped."""
+        if len(lines) > _BATCH:  # a few thousand lines at a time stay in the CPU's caches
+            out: list[str] = []
+            for k in range(0, len(lines), _BATCH):
+                out += self._plan_batch(lines[k:k + _BATCH])
+            return out
+        return self._plan_batch(lines)
+
+    def _plan_batch(self, lines: list[bytes | str]) -> list[str]:
         out: list[str | None] = []
         rows = Rows()  # checked one by one
         flat: list = []  # plain gangue lines, checked in bulk below: Rows.__slots__ + the object
         add_flat, add_out = flat.extend, out.append
         scan, ws, number, int64, lanes = _SCAN, _WS, _NUMBER, _INT64, self.validator.lanes
         fast = self.fast
+        quick_loads = orjson.loads if fast and orjson is not None else None
         line_no = self.line_no
         try:
             for raw in lines:
                 line_no += 1
                 if not raw.strip():
                     continue
-                try:  # json.loads(raw), quicker: see _loads
-                    text = raw.decode() if type(raw) is bytes else raw
-                    obj, end = scan(text, 0)
-                    if end != len(text) and ws(text, end).end() != len(text):
-                        obj = _loads(raw)
-                except Exception:  # noqa: BLE001 - _loads gives the real result or error
+                obj = _UNSURE
+                if quick_loads is not None:
+                    # orjson.loads gives json.loads's objects, except that it fails on lines
+                    # json reads (NaN, a BOM, ...: json reads those below) and reads integers
+                    # beyond 64 bits as floats: unsure if one of the fields echoed or checked
+                    # as integers is a float that large or a container
                     try:
-                        obj = _loads(raw)
-                    except ValueError as e:
-                        add_out(error_line(line_no, f"not valid JSON: {e}"))
-                        continue
-                    except RecursionError:
-                        add_out(error_line(line_no, "not valid JSON: nested too deeply"))
-                        continue
+                        obj = quick_loads(raw)
+                    except ValueError:
+                        pass
+                    else:
+                        if type(obj) is dict:
+                            for v in map(obj.get, _ECHOED):
+                                t = type(v)
+                                if t is float and not -_BIG < v < _BIG or t is list or t is dict:
+                                    obj = _UNSURE
+                                    break
+                if obj is _UNSURE:
+                    try:  # json.loads(raw), quicker: see _loads
+                        text = raw.decode() if type(raw) is bytes else raw
+                        obj, end = scan(text, 0)
+                        if end != len(text) and ws(text, end).end() != len(text):
+                            obj = _loads(raw)
+                    except Exception:  # noqa: BLE001 - _loads gives the real result or error
+                        try:
+                            obj = _loads(raw)
+                        except ValueError as e:
+                            add_out(error_line(line_no, f"not valid JSON: {e}"))
+                            continue
+                        except RecursionError:
+                            add_out(error_line(line_no, "not valid JSON: nested too deeply"))
+                            continue
                 if fast and type(obj) is dict and "id" in obj:
                     cls = obj.get("class")
                     if cls == "gangue":

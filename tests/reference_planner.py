@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 from scipy.optimize import brentq
 
@@ -143,6 +144,7 @@ class RefLine:
                 "fire_pulse": pulse, "port_mask": mask}
 
 
+@lru_cache(maxsize=None)
 def port_mask(rows: int, cols: int, vertical: int, horizontal: int) -> int:
     """The grid mapping documented in host.planner.port_order, written out again: bit =
     row·cols + col, row 0 the lowest. Vertical ports: the centre column bottom-up, then the

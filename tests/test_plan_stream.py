@@ -28,7 +28,11 @@ ODD = [bad for bad, _, _ in BAD_LINES] + [
     '{"id": 5, "class": "coal", "lane": 1.0}', '{"id": "c", "class": "coal", "lane": true}',
     '{"id": 1, "class": "gangue", "encoder": 1, "lane": 0, "x_m": 0, "a_m": 0.1, "b_m": 0.1, "h_m": 0.1, "id": 2}',
     '{"id": "dup", "class": "gangue", "class": "coal", "lane": 0}', "{}", "null", "", "   ",
-    '{"id":1}{"id":2}', '{"id": 9, "class": "gangue", "encoder": 1, "lane": 0, "x_m": '
+    '{"id":1}{"id":2}', detection(encoder=10 ** 25), detection(lane=-10 ** 25), detection(id=10 ** 30),
+    detection(id=[10 ** 25, {"a": 10 ** 21}]), detection(id=-2 ** 64), detection(x_m=10 ** 20),
+    detection(a_m=10 ** 25), detection(**{"class": 10 ** 25}), detection(**{"class": [10 ** 25]}),
+    '{"id": NaN, "class": "coal", "lane": 0}', "\f" + detection(id="formfeed"), detection(id="\ud800"),
+    '{"id": "c", "class": "coal", "lane": 1, "lane": 2}', '{"id": 9, "class": "gangue", "encoder": 1, "lane": 0, "x_m": '
     + "9" * 400 + ', "a_m": 0.1, "b_m": 0.1, "h_m": 0.1}',
 ]
 
