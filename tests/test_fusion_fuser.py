@@ -165,9 +165,11 @@ def test_dead_depth_camera_nir_gangue_is_decided_by_the_deadline():
 
 
 def test_default_deadline_follows_the_depth_view_and_the_discharge():
-    assert decide_by_m(CFG) == pytest.approx(CFG.depth_camera.offset_m + 0.45 + 0.15)
+    assert decide_by_m(CFG) == pytest.approx(CFG.depth_camera.offset_m + 0.45 + 0.15 + 0.05)
     short = CFG.with_values({"geometry.camera_to_discharge_m": 1.0, "depth_camera.offset_m": 0.4})
     assert decide_by_m(short) == pytest.approx(0.95)
+    upstream = CFG.with_values({"depth_camera.offset_m": -0.6})
+    assert decide_by_m(upstream) == pytest.approx(0.15 + 0.04 + 0.2)
     assert decide_by_m(CFG.with_values({"fusion.decide_by_m": 1.3})) == 1.3
     from host.config import ConfigError
 

@@ -59,8 +59,8 @@ KEYS: list[Key] = [
         "a NIR detection arrives at the latest when its piece's centre is this far past the NIR view line (m)", non_negative),
     Key("fusion", "decide_by_m", float, None,
         "every detection is decided (fused or planned alone) at the latest when its centre is this far past the NIR "
-        "view line (m); unset: 0.15 m past the depth view's downstream edge (or past nir_wait_m + gate_m, if later), "
-        "at most geometry.camera_to_discharge_m − 0.05 m",
+        "view line (m); unset: material.max_size_m/2 + 0.05 m past the depth view's downstream edge (or past "
+        "nir_wait_m + gate_m, if later), at most geometry.camera_to_discharge_m − 0.05 m",
         positive, optional=True),
     Key("fusion", "nir_only_h_ratio", float, 0.5, "height assumed for a gangue planned from NIR alone, as a share of min(a, b)", positive),
     Key("fusion", "emit_coal", bool, True, "also emit coal detections (the planner answers them with no plan)"),
@@ -74,7 +74,7 @@ def decide_by_m(cfg: Config) -> float:
     d = cfg.depth_camera
     view_end = d.offset_m + d.rows * d.pixel_along_m / 2
     latest = max(view_end, cfg.fusion.nir_wait_m + cfg.fusion.gate_m)
-    return min(latest + 0.15, cfg.geometry.camera_to_discharge_m - 0.05)
+    return min(latest + cfg.material.max_size_m / 2 + 0.05, cfg.geometry.camera_to_discharge_m - 0.05)
 
 
 @validator
