@@ -50,6 +50,8 @@ class PlanLog:
     x0_m: np.ndarray = field(init=False)
     lead_m: np.ndarray = field(init=False)
     published_us: np.ndarray = field(init=False)
+    inputs: np.ndarray = field(init=False)  # (n, 4): a, b, h, x_m the plan was made from
+    source: dict = field(default_factory=dict)  # piece -> "cameras" | "fused" | "fused nir-only" ...
     dropped: np.ndarray = field(init=False)
     error: dict = field(default_factory=dict)
 
@@ -66,6 +68,7 @@ class PlanLog:
         self.x0_m = np.full(n, np.nan)
         self.lead_m = np.full(n, np.nan)
         self.published_us = np.full(n, -1, dtype=np.int64)
+        self.inputs = np.full((n, 4), np.nan)
         self.dropped = np.zeros(n, dtype=bool)
 
 
@@ -176,6 +179,8 @@ class Host:
                 log.x0_m[i] = float(plans.x0_m[k])
                 log.lead_m[i] = self.cfg.geometry.camera_to_discharge_m - float(batch.x_m[k]) + float(plans.x0_m[k])
                 log.lane[i] = int(self.lanes[i]) if depth is None else int(records[k]["lane"])
+                log.inputs[i] = (batch.a_m[k], batch.b_m[k], batch.h_m[k], batch.x_m[k])
+                log.source[i] = "cameras" if depth is None else " ".join(["fused", *records[k]["flags"]])
                 ok.append(i)
             if ok:
                 yield from self.download(ok)

@@ -19,7 +19,7 @@ COLUMNS = [
     # the cameras
     "nir_class", "det_a_m", "det_b_m", "det_h_m", "det_x_m", "nir_x_m", "det_encoder", "det_at_host_s",
     # the plan
-    "plan_seq", "plan_error", "ports", "port_mask", "blow_s", "fire_pulse", "predicted_x_m", "saturated", "dropped",
+    "plan_from", "plan_a_m", "plan_b_m", "plan_h_m", "plan_x_m", "plan_seq", "plan_error", "ports", "port_mask", "blow_s", "fire_pulse", "predicted_x_m", "saturated", "dropped",
     # the PLC's fire log
     "fire_flags", "fire_outcome", "fire_on_pulse", "fire_off_pulse", "fire_duration_us", "on_scan_s", "off_scan_s",
     # the valves and the flight
@@ -60,6 +60,7 @@ def write_pieces_csv(run: Run, path: Path) -> None:
                 _f(t_cam[i] / 1e6, 6),
                 "gangue" if d.nir_gangue[i] else "coal", _f(d.a_m[i]), _f(d.b_m[i]), _f(d.h_m[i]), _f(d.x_m[i]),
                 _f(d.nir_x_m[i]), int(enc[i]), _s(int(d.deliver_us[i])),
+                pl.source.get(i, ""), *(_f(v) for v in pl.inputs[i]),
                 int(pl.seq[i]) if planned else "", pl.error.get(i, ""),
                 int(pl.ports[i]) if planned else "", int(pl.port_mask[i]) if planned else "",
                 _f(pl.blow_s[i], 6) if planned else "", int(pl.fire_pulse[i]) if planned else "",
