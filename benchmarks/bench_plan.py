@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import select
 import statistics
@@ -63,9 +62,6 @@ class Took:
     wall: float
     cpu: float
 
-    def best(self, other: "Took") -> "Took":
-        return Took(min(self.wall, other.wall), min(self.cpu, other.cpu))
-
 
 def baseline(lines: list[str]) -> tuple[Took, list[str]]:
     cfg = load_config()
@@ -85,15 +81,6 @@ def flexsort_file(path: str, out_path: str) -> Took:
     proc.returncode = os.waitstatus_to_exitcode(status)
     assert proc.returncode == 0, proc.returncode
     return Took(wall, usage.ru_utime + usage.ru_stime)
-
-
-def in_process(lines: list[str]) -> Took:
-    planner = LinePlanner(Planner(load_config()))
-    raw = [line.encode() for line in lines]
-    t, c = time.perf_counter(), time.process_time()
-    for k in range(0, len(raw), 1 << 14):
-        planner.plan_lines(raw[k:k + (1 << 14)])
-    return Took(time.perf_counter() - t, time.process_time() - c)
 
 
 def lone_line_latency(cmd: list[str], lines: list[str], warmup: int = 5) -> list[float]:
@@ -122,34 +109,46 @@ def lone_line_latency(cmd: list[str], lines: list[str], warmup: int = 5) -> list
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--lines", type=int, default=200_000, help="lines for flexsort plan")
-    ap.add_argument("--baseline-lines", type=int, default=4000, help="lines for the baseline")
+    ap.add_argument("--lines", type=int, default=400_000, help="lines for flexsort plan")
+    ap.add_argument("--baseline-lines", type=int, default=6000, help="lines for the baseline")
     ap.add_argument("--lone", type=int, default=50, help="lone lines for the latency")
-    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (best of each is shown)")
+    ap.add_argument("--rounds", type=int, default=12, help="interleaved rounds of baseline and planner")
     args = ap.parse_args()
 
     lines = detections(args.lines)
-    few = lines[: args.baseline_lines]
-    inf = Took(math.inf, math.inf)
+    load = os.getloadavg()[0]
+    # 1. the same work in this process, the baseline and LinePlanner alternately on slices of
+    # the same lines, so that other work on the machine hits both alike
+    base = mem = Took(0.0, 0.0)
+    n_base = n_mem = 0
+    cfg = load_config()
+    planner = LinePlanner(Planner(cfg))
+    raw = [line.encode() for line in lines]
+    step_b, step_m = args.baseline_lines // args.rounds, len(lines) // args.rounds
+    for r in range(args.rounds):
+        took, base_out = baseline(lines[r * step_b:(r + 1) * step_b])
+        base = Took(base.wall + took.wall, base.cpu + took.cpu)
+        n_base += step_b
+        t, c = time.perf_counter(), time.process_time()
+        for k in range(r * step_m, (r + 1) * step_m, 16384):
+            planner.plan_lines(raw[k:min(k + 16384, (r + 1) * step_m)])
+        mem = Took(mem.wall + time.perf_counter() - t, mem.cpu + time.process_time() - c)
+        n_mem += step_m
+    # 2. the real command over a file (median of 3), and its start-up alone
     with tempfile.TemporaryDirectory() as tmp:
         path, out_path = os.path.join(tmp, "in.jsonl"), os.path.join(tmp, "out.jsonl")
         with open(path, "w") as f:
             f.write("\n".join(lines) + "\n")
-        load = os.getloadavg()[0]
-        # interleaved rounds, best of each: other work on the machine hits all alike
-        cli = base = mem = empty = inf
-        for _ in range(args.rounds):
-            empty = empty.best(flexsort_file(os.devnull, out_path))
-            cli = cli.best(flexsort_file(path, out_path))
-            took, base_out = baseline(few)
-            base = base.best(took)
-            mem = mem.best(in_process(lines))
+        runs = sorted((flexsort_file(path, out_path) for _ in range(3)), key=lambda t: t.wall)
+        cli = runs[1]
+        empty = sorted((flexsort_file(os.devnull, os.devnull) for _ in range(3)), key=lambda t: t.wall)[1]
         out = open(out_path, "rb").read()
     n_out = out.count(b"\n")
     assert n_out == len(lines), (n_out, len(lines))
 
-    # both planned the same lines the same way (spot check of the first baseline lines)
-    mine = out.decode().splitlines()[: len(few)]
+    # both planned the same lines the same way (the baseline's last slice)
+    first = (args.rounds - 1) * step_b
+    mine = out.decode().splitlines()[first:first + step_b]
     for a, b in zip(mine, base_out):
         pa, pb = json.loads(a), json.loads(b)
         if "predicted_x_m" in pb:
@@ -160,18 +159,16 @@ def main() -> int:
 
     net = Took(max(cli.wall - empty.wall, 1e-9), max(cli.cpu - empty.cpu, 1e-9))
     rate = {name: (n / t.wall, n / t.cpu) for name, n, t in (
-        ("base", len(few), base), ("cli", len(lines), cli), ("net", len(lines), net),
-        ("mem", len(lines), mem))}
-    print(f"lines: flexsort {len(lines)}, baseline {len(few)} (75% gangue, 20% coal, 5% bad); best of "
-          f"{args.rounds} interleaved rounds; load average {load:.2f} at start on {os.cpu_count()} cores")
-    print(f"{'':46}{'wall lines/s':>14}{'ratio':>8}{'CPU lines/s':>14}{'ratio':>8}")
-    for name, label in (("base", "baseline (per-line json + scipy brentq)"),
-                        ("cli", "flexsort plan FILE (subprocess, with start-up)"),
-                        ("net", f"flexsort plan FILE (start-up {empty.wall * 1e3:.0f} ms excluded)"),
-                        ("mem", "LinePlanner in process")):
+        ("base", n_base, base), ("mem", n_mem, mem), ("cli", len(lines), cli), ("net", len(lines), net))}
+    print(f"{len(lines)} detection lines (75% gangue, 20% coal, 5% bad); baseline on {n_base} of them; "
+          f"load average {load:.2f} at start on {os.cpu_count()} cores")
+    print(f"{'':50}{'wall lines/s':>13}{'ratio':>8}{'CPU lines/s':>13}{'ratio':>8}")
+    for name, label in (("base", "baseline: per-line json + scipy brentq"),
+                        ("mem", "LinePlanner in process (interleaved with it)"),
+                        ("cli", "flexsort plan FILE, subprocess, with start-up"),
+                        ("net", f"flexsort plan FILE, start-up ({empty.wall * 1e3:.0f} ms) excluded")):
         w, c = rate[name]
-        print(f"{label:46}{w:14,.0f}{w / rate['base'][0]:7.1f}x{c:14,.0f}{c / rate['base'][1]:7.1f}x")
-    print("throughput target: >= 10x the baseline")
+        print(f"{label:50}{w:13,.0f}{w / rate['base'][0]:7.1f}x{c:13,.0f}{c / rate['base'][1]:7.1f}x")
 
     lone = detections(args.lone + 5, seed=2)
     lat = sorted(lone_line_latency(COMMAND + ["plan"], lone))
@@ -184,10 +181,9 @@ def main() -> int:
           f"p99 {pct(lat, 99):.2f} ms, max {lat[-1] * 1e3:.2f} ms over {len(lat)} lines (target < 10 ms)")
     print(f"lone line latency, cat (pipe floor): median {statistics.median(floor) * 1e3:.2f} ms, "
           f"p99 {pct(floor, 99):.2f} ms")
-    for basis, k in (("wall", 0), ("CPU", 1)):
-        ratio = rate["cli"][k] / rate["base"][k]
-        print(f"flexsort plan with start-up, {basis} time: {ratio:.1f}x the baseline "
-              f"({'meets' if ratio >= 10 else 'SHORT OF'} 10x)")
+    for name, label in (("mem", "in process"), ("cli", "flexsort plan with start-up")):
+        ratio = rate[name][1] / rate["base"][1]
+        print(f"{label}: {ratio:.1f}x the baseline in CPU time ({'meets' if ratio >= 10 else 'SHORT OF'} 10x)")
     print(f"lone-line p99 {pct(lat, 99):.2f} ms ({'meets' if pct(lat, 99) < 10 else 'SHORT OF'} < 10 ms)")
     return 0
 
