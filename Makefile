@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/flexsort plan --summary config/samples/detections.jsonl
+	$(BIN)/flexsort hil run config/scenarios/paper.toml
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
