@@ -56,7 +56,10 @@ FREE, PENDING, BLOWING = 0, 1, 2
 
 
 class FBParams(NamedTuple):
-    """Run-time inputs of the FB (the SCL/ST VAR_INPUT defaults come from the same config)."""
+    """Run-time inputs of the FB (the SCL/ST VAR_INPUT defaults come from the same config).
+
+    The late tolerance in pulses covers `plc.late_tolerance_s` plus one scan: an entry that falls
+    due between two scans is up to a scan overdue at the next one by the scan grid alone."""
 
     max_duration_us: int
     late_tolerance_pulses: int
@@ -68,7 +71,7 @@ class FBParams(NamedTuple):
         p = cfg.plc
         pulses_per_s = cfg.belt.speed_mps * cfg.encoder.pulses_per_m
         return cls(max_duration_us=round(p.max_duration_s * 1e6),
-                   late_tolerance_pulses=math.ceil(p.late_tolerance_s * pulses_per_s - 1e-9),
+                   late_tolerance_pulses=math.ceil((p.late_tolerance_s + p.scan_s) * pulses_per_s - 1e-9),
                    watchdog_us=round(p.watchdog_s * 1e6),
                    scan_us=max(1, round(p.scan_s * 1e6)))
 

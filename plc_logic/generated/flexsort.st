@@ -78,7 +78,7 @@ VAR_INPUT
     Encoder : DINT; // belt encoder count (high-speed counter), signed 32-bit, wraps
     NowUs : UDINT; // free-running microsecond clock (wraps)
     MaxDurationUs : UDINT := 100000; // blows are clamped to this duration (us)
-    LateTolPulses : DINT := 28; // an entry reached later than this after its pulse is skipped
+    LateTolPulses : DINT := 42; // an entry reached later than this after its pulse is skipped
     WatchdogUs : UDINT := 500000; // valves off when the host heartbeat is unchanged this long (us)
 END_VAR
 VAR_IN_OUT
