@@ -4,11 +4,13 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import sys
 from pathlib import Path
 
 from host.cli import UsageError, add_config_args
 from host.config import REPO_CONFIG, Config, load_config
+from host.model import G
 
 from hil.keys import STRATEGIES
 
@@ -96,7 +98,19 @@ def scenario_config(args: argparse.Namespace, extra: list[str] = ()) -> tuple[Co
     name = args.scenario or args.config
     path = resolve_scenario(name) if name else None
     cfg = load_config(path, [*args.overrides, *extra])
+    _note_splitter(cfg)
     return cfg, (path.stem if path else "line")
+
+
+def _note_splitter(cfg: Config) -> None:
+    """Warn when an unblown piece already flies past the splitter (e.g. a faster belt --set on a
+    scenario laid out for a slower one): every coal piece would count as ejected."""
+    throw = cfg.belt.speed_mps * math.sqrt(2.0 * cfg.geometry.fall_height_m / G)
+    if throw >= cfg.bins.gangue_min_m:
+        print(f"hil: note: at {cfg.belt.speed_mps:g} m/s an unblown piece lands about {throw:.2f} m out, "
+              f"past the splitter bins.gangue_min_m = {cfg.bins.gangue_min_m:g} m: coal will count as "
+              "ejected; move bins.gangue_min_m and geometry.target_m out (as config/scenarios/fast-belt.toml does)",
+              file=sys.stderr)
 
 
 def _run(args: argparse.Namespace) -> int:
