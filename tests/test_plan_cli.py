@@ -264,7 +264,8 @@ def test_angle_command():
     assert recs[1]["angle_deg"] == pytest.approx(30.0) and recs[1]["optimum_deg"] == pytest.approx(27.0, abs=0.3)
     fixed = strict(flexsort("angle", "--json", "--set", "nozzles.angle_deg=38").stdout)
     assert fixed["angle_deg"] == 38.0 and fixed["angle_source"] == "nozzles.angle_deg"
-    text = flexsort("angle", "--speed", "1.0")  # the default nozzle is above the 1 m/s trajectory
+    text = flexsort("angle", "--speed", "1.0", "--set", "geometry.nozzle_x_m=0.3",
+                    "--set", "geometry.nozzle_y_m=0.4")  # a nozzle above the 1 m/s trajectory
     assert text.returncode == 0 and "not below the free-flight trajectory" in text.stdout
     assert_user_error(flexsort("angle", "--speed", "3.0"), "3.0", "nozzles.angle_deg")
     assert_user_error(flexsort("angle", "--speed", "0"), "--speed")
