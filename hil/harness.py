@@ -90,6 +90,10 @@ class Setup:
 
 def prepare(cfg: Config) -> Setup:
     wall0 = time.perf_counter()
+    if cfg.plant.model == "fmu":  # a bad FMU fails now, not after the event loop; a first use builds it
+        from hil import fmu_load
+
+        fmu_load.load(cfg)
     rng = _streams(cfg.sim.seed)
     belt = Belt(cfg)
     pieces = feeder.generate(cfg, rng["feed"])

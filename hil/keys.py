@@ -97,6 +97,8 @@ KEYS: list[Key] = [
     Key("plant", "volume_factor", float, 0.52, "mean true volume / box volume of a piece", fraction),
     Key("plant", "volume_factor_sigma", float, 0.06, "piece-to-piece spread of the volume factor, relative (1 sigma)", non_negative),
     Key("plant", "dt_s", float, 0.0002, "step of the flight integration (s)", positive),
+    Key("plant", "model", str, "native", "what flies the pieces: native (numpy, all pieces at once) or fmu (each piece's flight stepped through an FMI 2.0 co-simulation FMU, plant.fmu_path)", one_of("native", "fmu")),
+    Key("plant", "fmu_path", str, None, "with plant.model = fmu: the FMU (.fmu file or unzipped folder) with inputs Fx, Fz (N), parameters mass, drag_factor, g, x0, z0, vx0, vz0 (max_step optional), outputs x, z, vx, vz; unset: the bundled hil/fmu (PieceFlight), built on first use", None, optional=True),
     # -- the bins -------------------------------------------------------------------------
     Key("bins", "gangue_min_m", float, 0.70, "gangue bin starts this far from the discharge edge (landing distance, m)", positive),
     Key("bins", "gangue_max_m", float, 2.5, "the gangue chute's far wall, from the discharge edge (m); a piece flying further is an overshoot", positive),

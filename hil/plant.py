@@ -84,17 +84,38 @@ def _overlap(c1, h1, c2, h2):
     return np.maximum(np.minimum(c1 + h1, c2 + h2) - np.maximum(c1 - h1, c2 - h2), 0.0)
 
 
-def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarray, a: np.ndarray,
-        b: np.ndarray, h: np.ndarray, y: np.ndarray, mass: np.ndarray, blows: Blows,
-        rng: np.random.Generator, trace: tuple[int, ...] = ()) -> Flight:
-    """Fly pieces (arrays, one entry each) that leave the edge at `t_edge_us` with speed
-    `v_leave`, through the blows of their lanes, to the landing level."""
+def drag_factor(cfg: Config, a: np.ndarray, b: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """½·ρ_air·C_d·A (kg/m) of each piece: its drag force is -drag_factor·|v|·v."""
     p = cfg.plant
-    spin = p.spin_sigma
-    arr = Array(cfg)
+    return 0.5 * p.air_density * p.drag_coefficient * (math.pi / 4) * b * (a + h) / 2
+
+
+@dataclass
+class Jets:
+    """The blows that can reach each piece, laid out for `jet_force`: row r is piece `blown[r]`,
+    times in s since the piece left the edge, K blows per row (padded)."""
+
+    arr: Array
+    counts: np.ndarray  # (n,) blows that can reach each piece
+    blown: np.ndarray  # (nb,) the pieces some blow can reach
+    on_l: np.ndarray  # (nb, K) air on (inf: padding)
+    off_l: np.ndarray  # (nb, K) air off
+    W: np.ndarray  # (nb, K, rows) N per unit transverse share, per row of ports
+    half_along: np.ndarray  # (nb,) half the piece's extent along the jet
+    e_half: np.ndarray  # (nb,) half its extent across the jet
+    win_lo: np.ndarray  # (nb,) a jet may act from here ...
+    win_hi: np.ndarray  # ... to here (s)
+    xi: np.ndarray  # (nb,) how the piece happens to turn when pushed off its centre
+    rise: float
+    fall: float
+    spin: float
+
+
+def jets(cfg: Config, arr: Array, t_edge_us: np.ndarray, lane: np.ndarray, a: np.ndarray, b: np.ndarray,
+         h: np.ndarray, y: np.ndarray, blows: Blows, rng: np.random.Generator) -> Jets:
+    """Which blows can reach which piece (those of its lane while it crosses the blow level)."""
+    p = cfg.plant
     n = len(t_edge_us)
-    z_land = h / 2 - cfg.geometry.fall_height_m
-    # -- which blows can reach which piece -------------------------------------------------
     t_in = np.sqrt(2 * np.maximum(h / 2 - (arr.z_blow + REACH_M), 0.0) / G)
     t_out = np.sqrt(2 * (h / 2 - (arr.z_blow - REACH_M)) / G)
     w_lo = t_edge_us + t_in * US
@@ -117,6 +138,75 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
                 if off[k] > w_lo[i] and on[k] < w_hi[i]:
                     slots[i].append(int(sel[k]))
     blown = np.array([i for i in range(n) if slots[i]], dtype=np.int64)
+    counts = np.array([len(s) for s in slots])
+    nb = len(blown)
+    K = max((len(slots[i]) for i in blown), default=0)
+    sl = np.full((nb, K), -1, dtype=np.int64)
+    for r, i in enumerate(blown.tolist()):
+        sl[r, :len(slots[i])] = slots[i]
+    valid = sl >= 0
+    s_idx = np.where(valid, sl, 0)
+    on_l = np.where(valid, (blows.on_us[s_idx] - t_edge_us[blown, None]) / US, np.inf)
+    off_l = np.where(valid, (blows.off_us[s_idx] - t_edge_us[blown, None]) / US, np.inf)
+    force0 = np.where(valid, blows.pressure_pa[s_idx] * arr.area * arr.eff, 0.0)  # N per port, full share
+    M = arr.mask_matrix(blows.mask[s_idx].reshape(-1)).reshape(nb, K, arr.rows, arr.cols)
+    # across the lane the share is fixed (no sideways motion): spot at the aim's distance
+    half_along = (a[blown] * arr.cos + h[blown] * arr.sin) / 2
+    d_nom = arr.spot(np.maximum(arr.standoff - half_along, 0.0))
+    ov_y = _overlap(y[blown, None], b[blown, None] / 2, arr.col_y[None, :], d_nom[:, None] / 2) / d_nom[:, None]
+    W = np.einsum("nkrc,nc->nkr", M, ov_y) * force0[:, :, None]  # N per unit transverse share
+    e_half = (a[blown] * arr.sin + h[blown] * arr.cos) / 2
+    win_lo = np.min(on_l, axis=1, initial=np.inf)
+    win_hi = np.max(np.where(valid, off_l, -np.inf), axis=1, initial=-np.inf) + p.valve_fall_s
+    xi = rng.standard_normal(nb) if nb else np.zeros(0)
+    return Jets(arr, counts, blown, on_l, off_l, W, half_along, e_half, win_lo, win_hi, xi,
+                p.valve_rise_s, p.valve_fall_s, p.spin_sigma)
+
+
+def jet_force(j: Jets, act: np.ndarray, x: np.ndarray, z: np.ndarray, tau, dt) -> np.ndarray:
+    """Force (N, along the jet axis) of every blow on the pieces of rows `act` at centres (x, z),
+    over the step [tau, tau + dt] (s since each left the edge; scalars or one per row)."""
+    arr = j.arr
+    dx, dz = x - arr.aim[0], z - arr.aim[1]
+    t_p = dx * arr.n[0] + dz * arr.n[1]
+    s = dx * arr.u[0] + dz * arr.u[1] + arr.standoff - j.half_along[act]
+    D = arr.spot(s)
+    ov_t = _overlap(t_p[:, None], j.e_half[act, None], arr.row_t[None, :], D[:, None] / 2) / D[:, None]
+    tm = np.reshape(tau + dt / 2, (-1, 1))
+    up = np.clip((tm - j.on_l[act]) / j.rise, 0, 1) if j.rise > 0 else (tm >= j.on_l[act]).astype(float)
+    down = np.clip((tm - j.off_l[act]) / j.fall, 0, 1) if j.fall > 0 else (tm >= j.off_l[act]).astype(float)
+    ramp = np.maximum(up - down, 0.0)
+    f_row = np.einsum("nkr,nr,nk->nr", j.W[act], ov_t, ramp)  # force per row of ports
+    f = f_row.sum(axis=1)
+    if j.spin:  # an off-centre push spins the piece: its share of the jet turns random
+        arm = (f_row @ arr.row_t) / np.maximum(f, 1e-12) - t_p
+        ecc = np.minimum(np.abs(arm) / j.e_half[act], 1.0)
+        f = f * np.maximum(1.0 + j.spin * ecc * j.xi[act], 0.0)
+    return f * np.power(0.5, np.maximum(s, 0) / arr.decay)
+
+
+def landed_x(x: np.ndarray, z: np.ndarray, xn: np.ndarray, zn: np.ndarray, z_land: np.ndarray) -> np.ndarray:
+    """Where the step (x, z) -> (xn, zn) crosses the level z_land (linear within the step)."""
+    frac = (z - z_land) / np.maximum(z - zn, 1e-12)
+    return x + frac * (xn - x)
+
+
+def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarray, a: np.ndarray,
+        b: np.ndarray, h: np.ndarray, y: np.ndarray, mass: np.ndarray, blows: Blows,
+        rng: np.random.Generator, trace: tuple[int, ...] = ()) -> Flight:
+    """Fly pieces (arrays, one entry each) that leave the edge at `t_edge_us` with speed
+    `v_leave`, through the blows of their lanes, to the landing level: natively, or through the
+    FMU of `plant.fmu_path` when `plant.model` is fmu."""
+    if cfg.plant.model == "fmu":
+        from hil import plant_fmu
+
+        return plant_fmu.fly(cfg, t_edge_us, v_leave, lane, a, b, h, y, mass, blows, rng, trace)
+    p = cfg.plant
+    arr = Array(cfg)
+    n = len(t_edge_us)
+    z_land = h / 2 - cfg.geometry.fall_height_m
+    jt = jets(cfg, arr, t_edge_us, lane, a, b, h, y, blows, rng)
+    blown = jt.blown
     # -- state --------------------------------------------------------------------------
     x = np.zeros(n)
     z = h / 2
@@ -126,34 +216,10 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
     dvz = np.zeros(n)
     jet_x = np.full(n, np.nan)
     landing = np.full(n, np.nan)
-    drag_k = 0.5 * p.air_density * p.drag_coefficient * (math.pi / 4) * b * (a + h) / 2 / mass
-    # -- the blown pieces' slots (padded) ------------------------------------------------
+    drag_k = drag_factor(cfg, a, b, h) / mass
     nb = len(blown)
-    K = max((len(slots[i]) for i in blown), default=0)
-    if nb:
-        sl = np.full((nb, K), -1, dtype=np.int64)
-        for r, i in enumerate(blown.tolist()):
-            sl[r, :len(slots[i])] = slots[i]
-        valid = sl >= 0
-        s_idx = np.where(valid, sl, 0)
-        on_l = np.where(valid, (blows.on_us[s_idx] - t_edge_us[blown, None]) / US, np.inf)
-        off_l = np.where(valid, (blows.off_us[s_idx] - t_edge_us[blown, None]) / US, np.inf)
-        force0 = np.where(valid, blows.pressure_pa[s_idx] * arr.area * arr.eff, 0.0)  # N per port, full share
-        M = arr.mask_matrix(blows.mask[s_idx].reshape(-1)).reshape(nb, K, arr.rows, arr.cols)
-        # across the lane the share is fixed (no sideways motion): spot at the aim's distance
-        half_along = (a[blown] * arr.cos + h[blown] * arr.sin) / 2
-        d_nom = arr.spot(np.maximum(arr.standoff - half_along, 0.0))
-        ov_y = _overlap(y[blown, None], b[blown, None] / 2, arr.col_y[None, :], d_nom[:, None] / 2) / d_nom[:, None]
-        W = np.einsum("nkrc,nc->nkr", M, ov_y) * force0[:, :, None]  # N per unit transverse share
-        e_half = (a[blown] * arr.sin + h[blown] * arr.cos) / 2
-        win_lo = np.min(on_l, axis=1)
-        win_hi = np.max(np.where(valid, off_l, -np.inf), axis=1) + p.valve_fall_s
-        rise, fall = p.valve_rise_s, p.valve_fall_s
-        m_b = mass[blown]
-        xi = rng.standard_normal(nb)  # how this piece happens to turn when pushed off its centre
-        jet_lo, jet_hi = float(np.min(win_lo)), float(np.max(win_hi))
-    else:
-        jet_lo = jet_hi = 0.0
+    m_b = mass[blown]
+    jet_lo, jet_hi = (float(np.min(jt.win_lo)), float(np.max(jt.win_hi))) if nb else (0.0, 0.0)
     dt_fine = p.dt_s
     dt_coarse = 10 * p.dt_s
     tau = 0.0
@@ -167,26 +233,10 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
         ax = -drag_k * speed * vx
         az = -drag_k * speed * vz - G
         if fine:
-            act = np.flatnonzero((win_lo <= tau + dt) & (win_hi >= tau) & flying[blown])
+            act = np.flatnonzero((jt.win_lo <= tau + dt) & (jt.win_hi >= tau) & flying[blown])
             if len(act):
                 gi = blown[act]
-                dx, dz = x[gi] - arr.aim[0], z[gi] - arr.aim[1]
-                t_p = dx * arr.n[0] + dz * arr.n[1]
-                s = dx * arr.u[0] + dz * arr.u[1] + arr.standoff - half_along[act]
-                D = arr.spot(s)
-                ov_t = _overlap(t_p[:, None], e_half[act, None], arr.row_t[None, :], D[:, None] / 2) / D[:, None]
-                tm = tau + dt / 2
-                up = np.clip((tm - on_l[act]) / rise, 0, 1) if rise > 0 else (tm >= on_l[act]).astype(float)
-                down = np.clip((tm - off_l[act]) / fall, 0, 1) if fall > 0 else (tm >= off_l[act]).astype(float)
-                ramp = np.maximum(up - down, 0.0)
-                f_row = np.einsum("nkr,nr,nk->nr", W[act], ov_t, ramp)  # force per row of ports
-                f = f_row.sum(axis=1)
-                if spin:  # an off-centre push spins the piece: its share of the jet turns random
-                    arm = (f_row @ arr.row_t) / np.maximum(f, 1e-12) - t_p
-                    ecc = np.minimum(np.abs(arm) / e_half[act], 1.0)
-                    f = f * np.maximum(1.0 + spin * ecc * xi[act], 0.0)
-                f = f * np.power(0.5, np.maximum(s, 0) / arr.decay)
-                acc = f / m_b[act]
+                acc = jet_force(jt, act, x[gi], z[gi], tau, dt) / m_b[act]
                 jx, jz = acc * arr.u[0], acc * arr.u[1]
                 ax[gi] += jx
                 az[gi] += jz
@@ -200,8 +250,7 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
         vz = vz + az * dt
         down_now = flying & (zn <= z_land)
         if down_now.any():
-            frac = (z[down_now] - z_land[down_now]) / np.maximum(z[down_now] - zn[down_now], 1e-12)
-            landing[down_now] = x[down_now] + frac * (xn[down_now] - x[down_now])
+            landing[down_now] = landed_x(x[down_now], z[down_now], xn[down_now], zn[down_now], z_land[down_now])
             flying &= ~down_now
         for i, (ts, xs, zs) in traced.items():
             if flying[i]:
@@ -215,4 +264,4 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
             landing[flying] = x[flying]
             break
     paths = {i: tuple(np.array(v) for v in tr) for i, tr in traced.items()}
-    return Flight(landing, np.hypot(dvx, dvz), jet_x, np.array([len(s) for s in slots]), paths)
+    return Flight(landing, np.hypot(dvx, dvz), jet_x, jt.counts, paths)
