@@ -7,7 +7,8 @@ import sys
 from collections import Counter
 from typing import IO
 
-from host.cli import UsageError, add_config_args, config_from_args
+from host.cli import add_config_args, config_from_args
+from host.line_feed import open_input
 from host.plan_stream import LinePlanner, read_batches
 from host.planner import Planner
 
@@ -25,19 +26,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _open(path: str) -> IO[bytes]:
-    if path == "-":
-        return sys.stdin.buffer
-    try:
-        return open(path, "rb")
-    except OSError as e:
-        raise UsageError(f"plan: cannot open {path}: {e.strerror}") from None
-
-
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     planner = LinePlanner(Planner(cfg))
-    stream = _open(args.input)
+    stream = open_input(args.input, "plan")
     out = sys.stdout
     summary = Summary() if args.summary else None
     for lines in read_batches(stream):

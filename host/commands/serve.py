@@ -1,19 +1,21 @@
-"""`flexsort serve --plc URL`: the host service. Detections (JSON lines) on stdin or TCP
-connections → plans (host.planner) → downloaded into the PLC; the fire log read back and
-written to stdout as JSON lines."""
+"""`flexsort serve --plc URL`: the host service. Fused detections (JSON lines) on stdin or TCP
+connections — or the two camera streams, NIR lines and depth frames, fused here by
+host.fusion's Fuser — → plans (host.planner) → downloaded into the PLC; the fire log read back
+and written to stdout as JSON lines."""
 from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
-import threading
 import time
+from typing import Any, Callable
 
 from host.cli import UsageError, add_config_args, config_from_args
 from host.commands.plc import URLS, note
+from host.config import Config
 from host.download import Downloader, DownloadError, PlanLines, record_json
-from host.line_feed import LineFeed
+from host.fusion.frame_io import CameraFeed, add_camera_args
+from host.line_feed import LineFeed, listen_address, stop_on_signals
 from host.plan_stream import LinePlanner
 from host.planner import Planner
 from host.transport import TransportError, UrlError, open_transport, parse_url
@@ -21,28 +23,75 @@ from plc_logic.layout import Layout
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("serve", help="the host service: detections in, plans into the PLC, fire log out",
-                       description="Read fused detections (JSON lines, as for `flexsort plan`) from stdin or "
-                                   "from TCP connections, plan every gangue, download the plans into the PLC and "
-                                   "write every fire-log record as a JSON line on stdout ({id, seq, lane, outcome, "
-                                   "flags, port_mask, fire_pulse, on_pulse, off_pulse, duration_us}). Notes on "
-                                   "stderr. Keeps the PLC's watchdog fed. With stdin it ends when the input ends "
-                                   "and the last plan is logged; with --listen on SIGINT/SIGTERM.",
-                       epilog=f"URLs: {URLS}. example: fuse ... | flexsort serve --plc s7://192.168.0.10?db=100")
+    p = sub.add_parser(
+        "serve", help="the host service: detections (or the two camera streams) in, plans into the PLC, fire log out",
+        description="The host service: plan every gangue, download the plans into the PLC, keep its watchdog fed\n"
+                    "and write every fire-log record as a JSON line on stdout ({id, seq, lane, outcome, flags,\n"
+                    "port_mask, fire_pulse, on_pulse, off_pulse, duration_us}). The input is either\n"
+                    "  fused detections (JSON lines, as for `flexsort plan`) on stdin or from TCP connections\n"
+                    "  (--listen), or\n"
+                    "  the two camera streams, NIR detections (--nir) and depth frames (--frames), as\n"
+                    "  `flexsort fuse` takes them, fused here (the cameras' encoder counts must be the PLC's).\n"
+                    "Notes, bad lines and bad frames go to stderr, one line each, and the stream goes on. Ends\n"
+                    "when the input ends and the last plan is logged (at most --drain s); with --listen or a\n"
+                    "tcp:// input on SIGINT/SIGTERM.",
+        epilog=f"URLs: {URLS}.\n"
+               "examples:\n"
+               "  flexsort fuse --nir nir.jsonl --frames frames/ | flexsort serve --plc 's7://192.168.0.10?db=100'\n"
+               "  flexsort serve --plc 's7://192.168.0.10?db=100' --listen 0.0.0.0:5600\n"
+               "  flexsort serve --plc 's7://192.168.0.10?db=100' --nir tcp://0.0.0.0:5601 --frames tcp://0.0.0.0:5602\n"
+               "  nir-driver | flexsort serve --plc 's7://192.168.0.10?db=100' --nir - --frames tcp://0.0.0.0:5602\n"
+               "A frame stream: per frame one JSON line {\"encoder\": N} and then one .npy array\n"
+               "(host.fusion.frame_io.write_record); a folder: *.npy / 16-bit *.png frames with index.csv\n"
+               "(file,encoder) or 'enc<COUNT>' in the file names.",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     add_config_args(p)
     p.add_argument("--plc", required=True, metavar="URL", help="the PLC")
     p.add_argument("--listen", metavar="HOST:PORT",
-                   help="take detections from TCP connections on HOST:PORT (port 0: a free one) instead of stdin")
+                   help="take fused detections from TCP connections on HOST:PORT (port 0: a free one, named on "
+                        "stderr) instead of stdin")
+    add_camera_args(p, required=False)
     p.add_argument("--drain", type=float, default=10.0, metavar="S",
                    help="at the end, wait up to S seconds for the fire log of published plans (default 10)")
     p.set_defaults(func=run)
 
 
-def _listen_address(text: str) -> tuple[str, int]:
-    host, sep, port = text.rpartition(":")
-    if not sep or not port.isdigit() or int(port) > 65535:
-        raise UsageError(f"serve: --listen {text!r}: expected HOST:PORT, e.g. 127.0.0.1:5555")
-    return host or "127.0.0.1", int(port)
+class _Host:
+    """Plans, the download and the fire log of one serve run (one thread owns it)."""
+
+    def __init__(self, cfg: Config, dl: Downloader, say: Callable[[str], None]) -> None:
+        self.dl, self.poll_s = dl, cfg.plc.poll_s
+        self.planner = LinePlanner(Planner(cfg))
+        self.plan_lines = PlanLines(dl.layout.lanes, say, numbered=False)
+        self.planned = 0
+        self.on_encoder: Callable[[int], None] | None = None  # the PLC's encoder count, each poll
+        self._polled = 0.0
+
+    def download(self, lines: list) -> None:
+        """Detection lines → plans → published."""
+        plans = self.plan_lines.parse(self.planner.plan_lines(lines))
+        if plans:
+            self.dl.run_batch(plans)
+            self.planned += len(plans)
+
+    def download_records(self, records: list[dict]) -> None:
+        if records:
+            self.download([json.dumps(r) for r in records])
+
+    def emit(self, rec: Any, ident: Any) -> None:
+        sys.stdout.write(json.dumps(record_json(rec, ident)) + "\n")
+        sys.stdout.flush()
+
+    def service(self) -> None:
+        """Heartbeat when due; every plc.poll_s the fire log (and the encoder) read back."""
+        self.dl.tick()
+        now = time.monotonic()
+        if now - self._polled >= self.poll_s:
+            self._polled = now
+            for rec, ident in self.dl.poll():
+                self.emit(rec, ident)
+            if self.on_encoder is not None and "encoder" in self.dl.status:
+                self.on_encoder(self.dl.status["encoder"])
 
 
 def run(args: argparse.Namespace) -> int:
@@ -52,59 +101,61 @@ def run(args: argparse.Namespace) -> int:
         url = parse_url(args.plc, cfg.plc.db_number)
     except UrlError as e:
         raise UsageError(f"serve: {e}") from None
+    cameras = args.nir is not None or args.frames is not None
+    if cameras and (args.nir is None or args.frames is None):
+        raise UsageError("serve: --nir and --frames go together (the two camera streams); "
+                         "without both, serve reads fused detections")
+    if cameras and args.listen:
+        raise UsageError("serve: --listen takes fused detections; with --nir and --frames give each camera's "
+                         "tcp://HOST:PORT there")
+    listen = listen_address(args.listen, f"serve: --listen {args.listen!r}") if args.listen else None
     say = note("serve")
-    listen = _listen_address(args.listen) if args.listen else None
-    planner = LinePlanner(Planner(cfg))
-    plan_lines = PlanLines(layout.lanes, say, numbered=False)
+    cams = fuser = None
+    if cameras:
+        from host.fusion.fuser import Fuser
+
+        fuser = Fuser(cfg, on_error=say)
+        cams = CameraFeed(fuser, say)
+        for line in cams.open(args.nir, args.frames, "serve"):
+            say(line)
+    feed = cams.feed if cams is not None else LineFeed()
     dl = Downloader(open_transport(url, cfg.plc.db_number, cfg.plc.timeout_s), layout, cfg, note=say)
-    feed = LineFeed()
-    out = sys.stdout
-
-    def emit(rec, ident) -> None:
-        out.write(json.dumps(record_json(rec, ident)) + "\n")
-        out.flush()
-
-    last_poll = [0.0]
-
-    def service() -> None:
-        dl.tick()
-        now = time.monotonic()
-        if now - last_poll[0] >= cfg.plc.poll_s:
-            last_poll[0] = now
-            for rec, ident in dl.poll():
-                emit(rec, ident)
-
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, lambda *a: feed.close())
-    planned = 0
+    host = _Host(cfg, dl, say)
+    period = min(cfg.plc.poll_s, cfg.plc.heartbeat_s)
     try:
-        dl.connect()
-        if listen:
-            host, port = feed.listen(*listen)
-            say(f"listening for detections on {host}:{port}")
-        else:
-            feed.add_stream(sys.stdin.buffer)
-        say(f"connected to {url}")
-        try:
-            for batch in feed.batches(service, min(cfg.plc.poll_s, cfg.plc.heartbeat_s)):
-                plans = plan_lines.parse(planner.plan_lines(batch))
-                if plans:
-                    dl.run_batch(plans)
-                    planned += len(plans)
-                service()
-        except KeyboardInterrupt:
-            feed.close()
-        if dl.inflight:
-            dl.wait_logged(args.drain, emit)
-        say(f"published {planned} plans; {plan_lines.summary()}")
+        with stop_on_signals(feed.close):
+            dl.connect()
+            if cams is not None:
+                say(f"connected to {url}")
+                host.on_encoder = lambda enc: host.download_records(fuser.tick(enc))
+                for records in cams.fused(host.service, period, args.sync_wait):
+                    host.download_records(records)
+                    host.service()
+                host.on_encoder = None
+                host.download_records(fuser.flush())
+            else:
+                if listen:
+                    try:
+                        bound = feed.listen(*listen)
+                    except OSError as e:
+                        say(f"cannot listen on {args.listen}: {e.strerror or e}")
+                        return 1
+                    say(f"listening for detections on {bound[0]}:{bound[1]}")
+                else:
+                    feed.add_stream(sys.stdin.buffer)
+                say(f"connected to {url}")
+                for batch in feed.batches(host.service, period):
+                    host.download(batch)
+                    host.service()
+            if dl.inflight:
+                dl.wait_logged(args.drain, host.emit)
+        say(f"published {host.planned} plans; {host.plan_lines.summary()}")
+        if fuser is not None:
+            say("fusion: " + json.dumps(fuser.stats.as_dict()))
     except (DownloadError, TransportError) as e:
         say(str(e))
-        return 1
-    except OSError as e:
-        say(f"cannot listen on {args.listen}: {e.strerror or e}")
         return 1
     finally:
         feed.close()
         dl.close()
     return 0
-

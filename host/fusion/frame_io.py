@@ -1,25 +1,38 @@
-"""Reading depth frames: a folder of .npy / 16-bit .png files, or a stream of NPY records.
+"""The camera inputs: depth frames (a folder of .npy / 16-bit .png files, or a stream of NPY
+records) and NIR lines, opened and merged by encoder count for `flexsort fuse` and `flexsort serve`.
 
 Folder: frames are taken in file-name order. The encoder count of each comes from
 `index.csv` in the folder (columns `file,encoder`), or else from the file name
 (`…enc<COUNT>…`, e.g. `000017_enc-123456.npy`).
 
-Stream (`-` or a pipe): records of one JSON header line `{"encoder": N, "id": ...}` followed
-by one NPY array (`numpy.save` format), e.g. written by `write_record`.
+Stream (a file, `-` or a TCP connection): records of one JSON header line
+`{"encoder": N, "id": ...}` followed by one NPY array (`numpy.save` format), e.g. written by
+`write_record`.
 
 Every item is a `FrameItem`; one that cannot be read carries `error` instead of `array`,
-so a bad file is reported and the stream goes on.
+so a bad file or record is reported and the stream goes on.
+
+    cams = CameraFeed(fuser, report)
+    notes = cams.open("nir.jsonl", "tcp://127.0.0.1:0", "serve")   # -> ["listening for ..."]
+    for fused in cams.fused(tick, period_s, wait_s): ...            # lists of fused detections
 """
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any, Iterator
+from typing import IO, TYPE_CHECKING, Any, Callable, Iterator
 
 import numpy as np
+
+from host.line_feed import Feed, listen_address, open_input
+from host.plan_stream import read_batches
+
+if TYPE_CHECKING:
+    from host.fusion.fuser import Fuser
 
 FRAME_SUFFIXES = (".npy", ".png")
 _ENC = re.compile(r"enc(-?\d+)")
@@ -90,30 +103,47 @@ def folder_frames(folder: Path) -> Iterator[FrameItem]:
 
 
 def stream_frames(stream: IO[bytes]) -> Iterator[FrameItem]:
-    """Frames of a record stream; stops at its end or at a record it cannot resynchronise after."""
+    """Frames of a record stream until its end. A damaged record is one item with `error`
+    (and the reader skips to the next record header)."""
     n = 0
+    lost = False  # skipping to the next header
     while True:
         header = stream.readline()
         if not header:
             return
         if not header.strip():
             continue
-        n += 1
         try:
             meta = json.loads(header)
             enc = meta["encoder"]
             if isinstance(enc, bool) or not isinstance(enc, int):
                 raise ValueError(f"encoder must be an integer (got {enc!r})")
-        except (ValueError, KeyError, TypeError) as e:
-            yield FrameItem(n, None, error=f"bad record header ({e}); stream stopped")
-            return
+        except (ValueError, KeyError, TypeError, IndexError, RecursionError) as e:
+            if not lost:
+                n += 1
+                lost = True
+                yield FrameItem(n, None, error=f"bad record header ({_why(e)})")
+            continue
+        lost = False
+        n += 1
         ident = meta.get("id", n)
         try:
             arr = _read_npy(stream)
         except Exception as e:
-            yield FrameItem(ident, enc, error=f"cannot read the array ({type(e).__name__}: {e}); stream stopped")
-            return
+            lost = True
+            yield FrameItem(ident, enc, error=f"cannot read the array ({type(e).__name__}: {e})")
+            continue
         yield FrameItem(ident, enc, arr)
+
+
+def _why(e: Exception) -> str:
+    if isinstance(e, UnicodeDecodeError):
+        return "not text"
+    if isinstance(e, KeyError):
+        return f"no field {e}"
+    if isinstance(e, (TypeError, IndexError)):
+        return "not a JSON object"
+    return str(e)
 
 
 def _read_npy(stream: IO[bytes]) -> np.ndarray:
@@ -143,3 +173,124 @@ def write_record(stream: IO[bytes], frame: np.ndarray, encoder: int, ident: Any 
         head["id"] = ident
     stream.write((json.dumps(head) + "\n").encode())
     np.lib.format.write_array(stream, np.asarray(frame), allow_pickle=False)
+
+
+# --- the camera inputs of `flexsort fuse` and `flexsort serve` ------------------------------
+LISTEN = "tcp://"
+SYNC_WAIT_S = 0.05
+
+
+def add_camera_args(p: argparse.ArgumentParser, required: bool) -> None:
+    """`--nir`, `--frames` and `--sync-wait`."""
+    p.add_argument("--nir", required=required, metavar="FILE|-|tcp://HOST:PORT",
+                   help="NIR detections, JSON lines: a file, - for stdin, or tcp://HOST:PORT to listen there for "
+                        "the camera's connections (port 0: a free one, named on stderr)")
+    p.add_argument("--frames", required=required, metavar="DIR|FILE|-|tcp://HOST:PORT",
+                   help="depth frames: a folder of .npy/.png frames, a frame stream file, - for a frame stream on "
+                        "stdin, or tcp://HOST:PORT to listen there for frame-stream connections")
+    p.add_argument("--sync-wait", type=float, default=SYNC_WAIT_S, metavar="S",
+                   help="the two inputs are fused in encoder order: a file waits for the other input as long as it "
+                        "takes; a live stream (pipe, TCP) waits at most S seconds for a quiet one "
+                        f"(default {SYNC_WAIT_S})")
+
+
+def read_nir_lines(stream: IO[bytes]) -> Iterator[Any]:
+    """The decoded objects of a NIR line stream (a line that is not JSON as it is, for the
+    Fuser to report); blank lines are dropped."""
+    for batch in read_batches(stream):
+        for raw in batch:
+            if raw.strip():
+                try:
+                    yield json.loads(raw)
+                except (ValueError, RecursionError):
+                    yield raw
+
+
+def encoder_keys() -> tuple[Callable[[Any], int], Callable[[FrameItem], int]]:
+    """Merge keys of NIR objects and FrameItems on one unwrapped encoder axis. An item without
+    a usable count keeps its input's last key (so it is reported in its place); an
+    out-of-order frame keeps its place too (the Fuser rejects it)."""
+    from host.fusion.fuser import EncoderUnwrapper
+
+    unwrap = EncoderUnwrapper()
+    start = -(2 ** 62)
+    nir_at, frame_at = [start], [start, None]  # last key; frames: also the largest count seen
+
+    def nir_key(obj: Any) -> int:
+        enc = obj.get("encoder") if isinstance(obj, dict) else None
+        if isinstance(enc, int) and not isinstance(enc, bool):
+            nir_at[0] = unwrap(enc)
+        return nir_at[0]
+
+    def frame_key(item: FrameItem) -> int:
+        if item.encoder is not None:
+            k = unwrap(item.encoder)
+            top = frame_at[1]
+            if top is None or k >= top:
+                frame_at[0] = k
+            frame_at[1] = k if top is None else max(top, k)
+        return frame_at[0]
+
+    return nir_key, frame_key
+
+
+class CameraFeed:
+    """The NIR and depth-frame inputs (a file, a folder, stdin or a TCP listener each), read by
+    threads, merged by encoder count and fed to `fuser`; bad lines and frames are reported
+    through `report` (one line each) and skipped."""
+
+    def __init__(self, fuser: "Fuser", report: Callable[[str], None]) -> None:
+        self.fuser, self.report = fuser, report
+        self.feed = Feed(note=report)
+        nir_key, frame_key = encoder_keys()
+        self.nir = self.feed.source("nir", read_nir_lines, nir_key, maxsize=4096)
+        self.frames = self.feed.source("frames", stream_frames, frame_key, maxsize=4)
+        self.nir_lines = 0
+
+    def open(self, nir: str, frames: str, command: str) -> list[str]:
+        """Open both inputs (a UsageError naming what is wrong); a note per TCP listener."""
+        from host.cli import UsageError
+
+        if nir == "-" and frames == "-":
+            raise UsageError(f"{command}: --nir and --frames cannot both be stdin")
+        listen = [(spec, source, what) for spec, source, what in
+                  ((nir, self.nir, "NIR detections"), (frames, self.frames, "depth frames")) if spec.startswith(LISTEN)]
+        addresses = [listen_address(spec[len(LISTEN):], f"{command}: --{source.name} {spec!r}",
+                                    f"{LISTEN}127.0.0.1:5601") for spec, source, _ in listen]
+        if not nir.startswith(LISTEN):
+            self.nir.add_stream(open_input(nir, command, "NIR detections"))
+        if not frames.startswith(LISTEN):
+            path = Path(frames)
+            if frames != "-" and path.is_dir():
+                try:
+                    items = folder_frames(path)
+                except ValueError as e:
+                    raise UsageError(f"{command}: {e}") from None
+                self.frames.add_items(lambda: items)
+            else:
+                self.frames.add_stream(open_input(frames, command, "frame stream"))
+        notes = []
+        for (spec, source, what), (host, port) in zip(listen, addresses):
+            try:
+                bound = source.listen(host, port)
+            except OSError as e:
+                raise UsageError(f"{command}: cannot listen on {spec}: {e.strerror or e}") from None
+            notes.append(f"listening for {what} on {LISTEN}{bound[0]}:{bound[1]}")
+        return notes
+
+    def fused(self, tick: Callable[[], None], period_s: float, wait_s: float | None) -> Iterator[list[dict]]:
+        """The fused detections each input item decides (often none), as the inputs come; ends
+        when both inputs have ended or on close() (then call `fuser.flush()`)."""
+        for name, item in self.feed.events(tick, period_s, wait_s):
+            if name == "nir":
+                self.nir_lines += 1
+                yield self.fuser.feed_nir(item, where=f"line {self.nir_lines}")
+            elif item.error is not None:
+                self.fuser.stats.frame_errors += 1
+                self.report(f"frame {item.id}: {item.error}; skipped")
+                yield []
+            else:
+                yield self.fuser.feed_frame(item.array, item.encoder, frame_id=item.id)
+
+    def close(self) -> None:
+        self.feed.close()
