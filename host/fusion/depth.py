@@ -175,74 +175,146 @@ class SegmentStats:
     overlong: int = 0
 
 
-def frame_heights(cam: DepthCamera, frame: object, plane: np.ndarray | float,
-                  rows: slice = slice(None)) -> tuple[np.ndarray, int]:
-    """Heights above the belt plane (float32 m, canonical layout) of `rows` of a raw frame, and
-    the number of invalid pixels (set to 0); FrameError when the frame is unusable."""
+def _check_frame(cam: DepthCamera, frame: object) -> None:
+    """FrameError unless `frame` is a 2-D numeric array of the camera's raw shape."""
     if not isinstance(frame, np.ndarray):
         raise FrameError(f"not an array (got {type(frame).__name__})")
     if frame.ndim != 2 or frame.shape != cam.raw_shape:
         raise FrameError(f"shape {tuple(frame.shape)}, expected {cam.raw_shape}")
     if frame.dtype.kind not in "uif" or frame.dtype.itemsize > 8:
         raise FrameError(f"dtype {frame.dtype}, expected an unsigned, signed or float array")
+
+
+def frame_heights(cam: DepthCamera, frame: object, plane: np.ndarray | float,
+                  rows: slice = slice(None), out: np.ndarray | None = None,
+                  reverse: bool = False) -> tuple[np.ndarray, int]:
+    """Heights above the belt plane (float32 m, canonical layout) of `rows` of a raw frame, and
+    the number of invalid pixels (set to 0); FrameError when the frame is unusable.
+
+    `reverse`: the rows in reverse order (as the mosaic stores them). `out` (float32, the
+    rows' shape) receives the heights, e.g. the mosaic's own rows; it is overwritten even
+    when the frame is refused."""
+    _check_frame(cam, frame)
     canon = cam.canonical(frame)[rows]
-    z = canon.astype(np.float32) * np.float32(cam.unit_m)
-    z -= plane if np.isscalar(plane) else plane[rows]
-    ok = (z <= cam.max_height_m) & (z >= -cam.max_height_m)  # False for NaN too
+    if reverse:
+        canon = canon[::-1]
+    z = np.empty(canon.shape, np.float32) if out is None else out
+    np.multiply(canon, np.float32(cam.unit_m), out=z, dtype=np.float32, casting="unsafe")
+    if np.isscalar(plane):
+        if plane:
+            z -= np.float32(plane)
+    else:
+        z -= plane[rows][::-1] if reverse else plane[rows]
+    lim = np.float32(cam.max_height_m)
+    if z.min() >= -lim and z.max() <= lim:  # the usual frame: two reductions (False for a NaN)
+        return z, 0
+    ok = (z <= lim) & (z >= -lim)  # False for NaN too
     n_bad = int(ok.size - np.count_nonzero(ok))
-    if n_bad:
-        if n_bad > cam.max_invalid_fraction * ok.size:
-            what = "NaN or out-of-range" if frame.dtype.kind == "f" else "out-of-range"
-            raise FrameError(f"{n_bad} of {ok.size} pixels are {what} "
-                             f"(more than depth_camera.max_invalid_fraction = {cam.max_invalid_fraction})")
-        z[~ok] = 0.0
+    if n_bad > cam.max_invalid_fraction * ok.size:
+        what = "NaN or out-of-range" if frame.dtype.kind == "f" else "out-of-range"
+        raise FrameError(f"{n_bad} of {ok.size} pixels are {what} "
+                         f"(more than depth_camera.max_invalid_fraction = {cam.max_invalid_fraction})")
+    z[~ok] = 0.0
     return z, n_bad
+
+
+def _padded(a: np.ndarray, k: int) -> np.ndarray:
+    """`a` padded with zeros (False) to a multiple of `k` in both axes (itself when it is one)."""
+    r, c = a.shape
+    if r % k == 0 and c % k == 0:
+        return a
+    b = np.zeros((-(-r // k) * k, -(-c // k) * k), dtype=a.dtype)  # (np.pad is slow on small arrays)
+    b[:r, :c] = a
+    return b
+
+
+_WORD = {2: np.uint16, 4: np.uint32, 8: np.uint64}
+
+
+def _any_blocks(a: np.ndarray, k: int = 2) -> np.ndarray:
+    """k x k blocks of a bool array (k = 2, 4 or 8; odd edges padded with False): any set.
+    Rows are OR-ed as whole contiguous rows, columns by reading k bools as one k-byte word."""
+    a = _padded(a, k)
+    rows = a[0::k] | a[1::k]
+    for i in range(2, k):
+        rows |= a[i::k]
+    return rows.view(_WORD[k]) != 0
 
 
 def _pool2(a: np.ndarray, how: str) -> np.ndarray:
     """2x2 blocks of `a` (odd edges padded with 0/False): "any", "all", "sum" or "max"."""
-    r, c = a.shape
-    if r % 2 or c % 2:  # (np.pad is slow on small arrays)
-        b = np.zeros((r + r % 2, c + c % 2), dtype=a.dtype)
-        b[:r, :c] = a
-        a = b
-    q = (a[0::2, 0::2], a[1::2, 0::2], a[0::2, 1::2], a[1::2, 1::2])
     if how == "any":
-        return q[0] | q[1] | q[2] | q[3]
+        return _any_blocks(a, 2)
+    a = _padded(a, 2)
     if how == "all":
-        return q[0] & q[1] & q[2] & q[3]
+        rows = a[0::2] & a[1::2]
+        return rows.view(np.uint16) == 0x0101
     if how == "max":
-        return np.maximum(np.maximum(q[0], q[1]), np.maximum(q[2], q[3]))
-    return q[0] + q[1] + q[2] + q[3]
+        rows = np.maximum(a[0::2], a[1::2])
+        return np.maximum(rows[:, 0::2], rows[:, 1::2])
+    rows = a[0::2] + a[1::2]
+    return rows[:, 0::2] + rows[:, 1::2]
+
+
+def _up(a: np.ndarray, k: int, shape: tuple[int, int]) -> np.ndarray:
+    """Each element of `a` repeated as a k x k block, cut to `shape`."""
+    r, c = a.shape
+    return np.broadcast_to(a[:, None, :, None], (r, k, c, k)).reshape(r * k, c * k)[:shape[0], :shape[1]]
 
 
 def _smoothed_heights(z: np.ndarray, m: np.ndarray) -> np.ndarray:
     """Heights of a piece with the noise averaged down: the means of its 2x2 pixel blocks that
     lie wholly on the piece (so a neighbour's wall does not bleed in); its pixels if it has
-    too few whole blocks."""
-    full = _pool2(m, "all")
-    if np.count_nonzero(full) < 8:
-        return z[m]
-    return _pool2(np.where(m, z, np.float32(0)), "sum")[full] * np.float32(0.25)
+    too few whole blocks. (A block of an odd last row or column is never whole: dropped.)"""
+    r, c = m.shape
+    re, ce = r - r % 2, c - c % 2
+    if re and ce:
+        mr = m[0:re:2, :ce] & m[1:re:2, :ce]
+        full = mr.view(np.uint16) == 0x0101
+        if np.count_nonzero(full) >= 8:
+            zr = z[0:re:2, :ce] + z[1:re:2, :ce]
+            return (zr[:, 0::2] + zr[:, 1::2])[full] * np.float32(0.25)
+    return z[m]
 
 
 ELLIPSE_FILL = 0.975  # a blob at least this ellipse-like is taken for one piece without a peak search
 
+_BASIS = np.stack([np.ones(16384), np.arange(16384.0), np.arange(16384.0) ** 2], axis=1)  # 1, i, i² per index
+
 
 def _ellipse_fill(m: np.ndarray, area: int) -> float:
     """Area of a blob over the area of the ellipse with its second moments (1 for an ellipse,
-    ~0.955 for a rectangle, ~0.9 for two touching pieces): the cheap test for one piece."""
-    w = m.astype(np.float32)
-    r = np.arange(m.shape[0], dtype=np.float64)
-    c = np.arange(m.shape[1], dtype=np.float64)
-    rows, cols = w.sum(axis=1, dtype=np.float64), w.sum(axis=0, dtype=np.float64)
-    n = rows.sum()
-    mr, mc = r @ rows / n, c @ cols / n
-    srr = (r * r) @ rows / n - mr * mr
-    scc = (c * c) @ cols / n - mc * mc
-    src = r @ (w @ c.astype(np.float32)).astype(np.float64) / n - mr * mc
+    ~0.955 for a rectangle, ~0.9 for two touching pieces): the cheap test for one piece.
+    The moments in two small matrix products: [1 r r²]ᵀ · mask · [1 c c²]."""
+    r, c = m.shape
+    t = _BASIS[:r].T @ (m.astype(np.float64) @ _BASIS[:c])
+    n = t[0, 0]
+    mr, mc = t[1, 0] / n, t[0, 1] / n
+    srr = t[2, 0] / n - mr * mr
+    scc = t[0, 2] / n - mc * mc
+    src = t[1, 1] / n - mr * mc
     det = srr * scc - src * src + 1.0 / 144  # + pixel-size term: (1/12)² for a pixel's own spread
     return float(area / (4 * np.pi * np.sqrt(max(det, 1e-12))))
+
+
+def _window_max(a: np.ndarray, w: int) -> np.ndarray:
+    """Maximum over the w x w window centred on each element (w odd; 0 beyond the edges: as
+    ndimage.maximum_filter(mode="constant") for a ≥ 0), by doubling window widths per axis."""
+    h = w // 2
+    r, c = a.shape
+    p = np.zeros((r + 2 * h, c + 2 * h), dtype=a.dtype)
+    p[h:h + r, h:h + c] = a
+    for axis, n in ((0, r), (1, c)):
+        cur, cw = p, 1  # cur[i] = max of p[i : i + cw] along the axis
+        while 2 * cw <= w:
+            cur = np.maximum(_take(cur, axis, 0, cur.shape[axis] - cw), _take(cur, axis, cw, cur.shape[axis] - cw))
+            cw *= 2
+        p = _take(cur, axis, 0, n) if cw == w else np.maximum(_take(cur, axis, 0, n), _take(cur, axis, w - cw, n))
+    return p
+
+
+def _take(a: np.ndarray, axis: int, start: int, length: int) -> np.ndarray:
+    return a[start:start + length] if axis == 0 else a[:, start:start + length]
 
 
 def _dilate8(a: np.ndarray) -> np.ndarray:
@@ -278,9 +350,9 @@ def _flood(image: np.ndarray, markers: np.ndarray, mask: np.ndarray) -> np.ndarr
 
 def _crop(sl: tuple[slice, slice], m: np.ndarray) -> tuple[tuple[slice, slice], np.ndarray]:
     """Shrink a slice (and its mask) to the mask's bounding box."""
-    rows = np.flatnonzero(m.any(axis=1))
-    cols = np.flatnonzero(m.any(axis=0))
-    r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    ra, ca = m.any(axis=1), m.any(axis=0)
+    r0, r1 = int(ra.argmax()), len(ra) - int(ra[::-1].argmax())
+    c0, c1 = int(ca.argmax()), len(ca) - int(ca[::-1].argmax())
     return ((slice(sl[0].start + r0, sl[0].start + r1), slice(sl[1].start + c0, sl[1].start + c1)),
             m[r0:r1, c0:c1])
 
@@ -305,6 +377,7 @@ class DepthSegmenter:
         self._hi: int | None = None  # newest belt row written
         self._last_encoder: int | None = None
         self._next_id = 0
+        self._mask = np.zeros((-(-cap // 8) * 8 + 64, -(-cam.cols // 8) * 8), dtype=bool)  # threshold scratch
 
     # -- geometry ---------------------------------------------------------------------
     @property
@@ -365,7 +438,16 @@ class DepthSegmenter:
             self._last_encoder = encoder
             self.stats.frames += 1
             return []
-        z, n_bad = frame_heights(cam, frame, self._plane, slice(0, n_new))
+        gap = self._hi is not None and new_lo - self._hi - 1 > cam.max_gap_rows
+        # canonical row i is belt row top − i: the mosaic holds the rows reversed
+        if self._hi is None or gap:  # a new mosaic: heights checked apart, then copied in
+            z, n_bad = frame_heights(cam, frame, self._plane, slice(0, n_new), reverse=True)
+        else:  # the heights go straight into the mosaic's new rows (past _hi: not read yet)
+            _check_frame(cam, frame)
+            self._ensure(top)
+            b = self._base
+            z, n_bad = frame_heights(cam, frame, self._plane, slice(0, n_new),
+                                     out=self._buf[new_lo - b:top + 1 - b], reverse=True)
         self._last_encoder = encoder
         self.stats.frames += 1
         self.stats.invalid_pixels += n_bad
@@ -373,7 +455,7 @@ class DepthSegmenter:
         pieces: list[DepthPiece] = []
         if self._hi is None:
             self._reset(new_lo, gap_below=False)
-        elif new_lo - self._hi - 1 > cam.max_gap_rows:  # dropped frame(s): close the old mosaic
+        elif gap:  # dropped frame(s): close the old mosaic
             self.stats.gaps += 1
             self.stats.gap_rows += new_lo - self._hi - 1
             pieces = self._segment(encoder, seq, final="truncated") if self._start <= self._hi else []
@@ -383,8 +465,9 @@ class DepthSegmenter:
         if self._hi + 1 < new_lo:  # a small gap: repeat the last row
             self._buf[self._hi + 1 - b:new_lo - b] = self._buf[self._hi - b]
             self._valid[self._hi + 1 - b:new_lo - b] = True
-        # canonical row i is belt row top − i: store reversed
-        self._buf[new_lo - b:top + 1 - b] = z[::-1]
+        dest = self._buf[new_lo - b:top + 1 - b]
+        if not np.shares_memory(z, dest):
+            dest[:] = z
         self._valid[new_lo - b:top + 1 - b] = True
         self._hi = top
         return pieces + self._segment(encoder, seq, final=None)
@@ -396,22 +479,51 @@ class DepthSegmenter:
         return self._segment(self._last_encoder or 0, self.stats.frames - 1, final="edge-cut")
 
     # -- segmentation -----------------------------------------------------------------
-    def _blobs(self, mask: np.ndarray) -> list[tuple[tuple[slice, slice], np.ndarray]]:
-        """Connected blobs of `mask` as (slice, mask in the slice), 8-connected.
+    def _threshold(self, region: np.ndarray) -> np.ndarray:
+        """Material mask of the region (a view of a reused buffer, False-padded to multiples of 8)."""
+        rows, cols = region.shape
+        r8 = -(-rows // 8) * 8
+        if self._mask.shape[0] < r8:
+            self._mask = np.zeros((r8 + 64, self._mask.shape[1]), dtype=bool)
+        np.greater(region, self.cam.min_height_m, out=self._mask[:rows, :cols])
+        self._mask[rows:r8] = False
+        return self._mask[:r8]
 
-        Labelling runs on a 2x2-pooled mask (a quarter of the pixels: label and find_objects
-        are the fixed cost of every frame); each coarse blob is then labelled at full
-        resolution inside its own small slice."""
-        rows, cols = mask.shape
-        coarse = _pool2(mask, "any")
-        clab, n = ndimage.label(coarse, structure=_EIGHT)
+    def _blobs(self, padded: np.ndarray, rows: int, cols: int) -> list[tuple[tuple[slice, slice], np.ndarray]]:
+        """Connected blobs of the mask `padded[:rows, :cols]` as (slice, mask in the slice).
+
+        Blobs are the 8-connected components of the mask's 2x2 blocks (pixels 2 apart or closer
+        count as one blob). Labelling a whole frame costs by the pixel, bare belt or not, so the
+        blocks are first grouped on 8x8 blocks (1/64 of the pixels), and each group's 2x2 blocks
+        are labelled in the group's own small slice (a group holds whole blobs)."""
+        mask = padded[:rows, :cols]
+        c2 = _any_blocks(padded, 2)  # (padded's shape is a multiple of 8: no copies)
+        c8 = _any_blocks(c2, 4)
+        glab, ng = ndimage.label(c8, structure=_EIGHT)
         out: list[tuple[tuple[slice, slice], np.ndarray]] = []
-        for i, csl in enumerate(ndimage.find_objects(clab), start=1):
-            fsl = (slice(2 * csl[0].start, min(2 * csl[0].stop, rows)),
-                   slice(2 * csl[1].start, min(2 * csl[1].stop, cols)))
-            mine = np.repeat(np.repeat(clab[csl] == i, 2, axis=0), 2, axis=1)
-            fm = mask[fsl] & mine[:fsl[0].stop - fsl[0].start, :fsl[1].stop - fsl[1].start]
-            out.append(_crop(fsl, fm))  # pixels 2 apart or closer count as one blob
+        if ng == 0:
+            return out
+        for gi, gsl in enumerate(ndimage.find_objects(glab), start=1):
+            gpatch = glab[gsl]
+            csl = (slice(4 * gsl[0].start, 4 * gsl[0].stop), slice(4 * gsl[1].start, 4 * gsl[1].stop))
+            sub = c2[csl]
+            crowded = ng > 1 and np.count_nonzero(gpatch) != np.count_nonzero(gpatch == gi)
+            if crowded:  # another group's blocks lie in this one's box
+                sub = sub & _up(gpatch == gi, 4, sub.shape)
+            slab, ns = ndimage.label(sub, structure=_EIGHT)
+            if ns == 1:
+                parts = [(csl, sub)]
+            else:
+                parts = [((slice(csl[0].start + s[0].start, csl[0].start + s[0].stop),
+                           slice(csl[1].start + s[1].start, csl[1].start + s[1].stop)), slab[s] == j)
+                         for j, s in enumerate(ndimage.find_objects(slab), start=1)]
+            for psl, pm in parts:
+                fsl = (slice(2 * psl[0].start, min(2 * psl[0].stop, rows)),
+                       slice(2 * psl[1].start, min(2 * psl[1].stop, cols)))
+                fm = mask[fsl]
+                if (crowded or ns > 1) and np.count_nonzero(c2[psl]) != np.count_nonzero(pm):
+                    fm = fm & _up(pm, 2, fm.shape)  # other blocks in its box: keep its own pixels
+                out.append(_crop(fsl, fm))
         return out
 
     def _segment(self, encoder: int, frame_no: int, final: str | None) -> list[DepthPiece]:
@@ -421,7 +533,7 @@ class DepthSegmenter:
         b, start, hi = self._base, self._start, self._hi
         region = self._buf[start - b:hi + 1 - b]
         rows = len(region)
-        blobs = self._blobs(region > self.cam.min_height_m)
+        blobs = self._blobs(self._threshold(region), rows, region.shape[1])
         carry_from = rows  # first region row still carried
         pieces: list[DepthPiece] = []
         finished: list[tuple[tuple[slice, slice], np.ndarray]] = []  # to clear from the mosaic
@@ -449,7 +561,10 @@ class DepthSegmenter:
             parts, ws = self._split(region, sl, m, area)
             if len(parts) > 1:
                 flags.append("split")
-            big = [pt for pt in parts if np.count_nonzero(pt[1]) >= min_area]
+                sized = [(pt, int(np.count_nonzero(pt[1]))) for pt in parts]
+                big = [(*pt, n) for pt, n in sized if n >= min_area]
+            else:
+                big = [(*parts[0], area)]
             if on_top:
                 done = [pt for pt in big if pt[0][0].stop < rows]
                 if not done:
@@ -457,7 +572,7 @@ class DepthSegmenter:
                     continue
                 # carry what the done parts' floods did not take, where it reaches the newest
                 # row; thin strips (crease pixels) are opened away except in the newest rows
-                rest = m & ~np.isin(ws, [pt[2] for pt in done])
+                rest = m & ~np.isin(m if ws is None else ws, [pt[2] for pt in done])
                 keep = ndimage.binary_opening(rest, structure=_EIGHT)
                 keep[-2:] |= rest[-2:]
                 rlab, _ = ndimage.label(keep, structure=_EIGHT)
@@ -473,8 +588,8 @@ class DepthSegmenter:
             self.stats.specks += len(parts) - len(big)
             if len(done) > 1 or (len(done) == 1 and len(parts) > 1):
                 self.stats.splits += 1
-            for psl, pm, _ in done:
-                pieces.append(self._piece(psl, pm, _smoothed_heights(region[psl], pm), start,
+            for psl, pm, _, n in done:
+                pieces.append(self._piece(psl, n, _smoothed_heights(region[psl], pm), start,
                                           encoder, frame_no, flags))
         # forget everything below the carried rows; clear finished blobs above them
         for sl, m in finished:
@@ -489,7 +604,7 @@ class DepthSegmenter:
         """The pieces of one blob as (region slice, mask, flood label) — several when it holds
         several height peaks (any size: the caller drops specks), else the blob itself — and
         the flood labels over the blob's slice."""
-        whole = [(sl, m, 1)], m.astype(np.int32)
+        whole = [(sl, m, 1)], None
         if area < 2 * self.p.min_area_px or _ellipse_fill(m, area) > ELLIPSE_FILL:
             return whole
         z = np.where(m, region[sl], np.float32(0))
@@ -506,7 +621,7 @@ class DepthSegmenter:
                            slice(sl[1].start + ssl[1].start, sl[1].start + ssl[1].stop)), mm, j))
         return (parts, ws) if parts else whole
 
-    def _piece(self, sl: tuple[slice, slice], m: np.ndarray, heights: np.ndarray, start: int,
+    def _piece(self, sl: tuple[slice, slice], area: int, heights: np.ndarray, start: int,
                encoder: int, frame_no: int, flags: list[str]) -> DepthPiece:
         cam = self.cam
         k0, k1 = start + sl[0].start, start + sl[0].stop - 1  # belt rows (inclusive)
@@ -528,25 +643,29 @@ class DepthSegmenter:
             a_m=(k1 - k0 + 1) * cam.pixel_along_m,
             b_m=(j1 - j0 + 1) * cam.pixel_across_m,
             h_m=h,
-            area_m2=float(m.sum()) * cam.pixel_along_m * cam.pixel_across_m,
+            area_m2=area * cam.pixel_along_m * cam.pixel_across_m,
             encoder=encoder, frame=frame_no, flags=tuple(fl))
 
     def _peaks(self, z: np.ndarray, m: np.ndarray) -> list[tuple[int, int]]:
         """Height peaks of a blob that stand at least split_depth above the saddle to any higher
         one, as 2x2-block positions: searched on 2x2 block means (a quarter of the pixels, a
         quarter of the noise)."""
-        mq = _pool2(m, "any")
-        cnt = _pool2(m.astype(np.float32), "sum")
-        zq = np.where(mq, _pool2(z, "sum") / np.maximum(cnt, 1), np.float32(0))
+        cnt = _pool2(m.view(np.uint8), "sum")
+        mq = cnt > 0
+        zq = _pool2(z, "sum") / np.maximum(cnt, 1).astype(np.float32)  # (0 off the blob: z is)
         w = max(3, self.p.peak_window_px // 2 | 1)
-        zmax = ndimage.maximum_filter(zq, size=w, mode="constant")
-        cand = (zq == zmax) & mq & (zq > self.cam.min_height_m + self.p.split_depth_m)
-        clab, nc = ndimage.label(cand, structure=_EIGHT)
-        if nc <= 1:
+        cand = (zq == _window_max(zq, w)) & (zq > self.cam.min_height_m + self.p.split_depth_m)
+        flat = np.flatnonzero(cand)
+        if len(flat) <= 1:
             return []
-        flat = np.flatnonzero(clab)
-        _, first = np.unique(clab.ravel()[flat], return_index=True)  # one pixel per plateau
-        rr, cc = np.unravel_index(flat[first], zq.shape)
+        vals = zq.ravel()[flat]
+        if len(np.unique(vals)) < len(vals):  # equal maxima (a plateau): one pixel per plateau
+            clab, nc = ndimage.label(cand, structure=_EIGHT)
+            if nc <= 1:
+                return []
+            _, first = np.unique(clab.ravel()[flat], return_index=True)
+            flat = flat[first]
+        rr, cc = np.unravel_index(flat, zq.shape)
         order = np.argsort(-zq[rr, cc], kind="stable")
         pos = [(int(rr[k]), int(cc[k])) for k in order]
         kept: list[tuple[int, int]] = [pos[0]]
