@@ -17,12 +17,15 @@ import subprocess
 import sys
 import tempfile
 import zipfile
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import fmpy
 from fmpy import read_model_description
-from fmpy.fmi2 import FMU2Slave, fmi2CoSimulation
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                       fmi2CallbackLoggerTYPE, fmi2CoSimulation)
+from fmpy.logging import addLoggerProxy
 from fmpy.model_description import ModelDescription
 
 from host.cli import UsageError
@@ -58,6 +61,26 @@ class PlantFmu:
     vr: dict[str, int]
     slave: FMU2Slave
     components: list = field(default_factory=list)  # instantiated fmi2Components
+    messages: deque = field(default_factory=lambda: deque(maxlen=20))  # what the FMU logged, latest last
+    callbacks: fmi2CallbackFunctions | None = None
+
+    def __post_init__(self) -> None:
+        # the FMU's log goes here, not to stdout (a --json run prints one object); fmpy's proxy
+        # formats the variadic message
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(self._log)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
+        addLoggerProxy(ctypes.byref(cb))
+        self.callbacks = cb
+
+    def _log(self, env, instance: bytes, status: int, category: bytes, message: bytes) -> None:
+        self.messages.append(message.decode("utf-8", "replace") if message else "")
+
+    def failed(self, what: object) -> str:
+        """A one-line account of a failed FMI call: the call and the FMU's last words."""
+        last = f" The FMU says: {self.messages[-1]}" if self.messages else ""
+        return f"{KEY}: {self.name}: {what}{last}"
 
     @property
     def once_per_process(self) -> bool:
@@ -68,7 +91,7 @@ class PlantFmu:
         k = 1 if self.once_per_process else max(k, 1)
         while len(self.components) < k:
             if not self.components:
-                self.slave.instantiate()
+                self.slave.instantiate(callbacks=self.callbacks)
                 self.components.append(self.slave.component)
                 continue
             c = self.slave.fmi2Instantiate(f"{self.slave.instanceName}{len(self.components)}".encode(),
@@ -78,7 +101,7 @@ class PlantFmu:
             if c is None:
                 if self.components:
                     break  # as many as it gives
-                raise UsageError(f"{KEY}: {self.name}: fmi2Instantiate failed")
+                raise UsageError(self.failed("fmi2Instantiate failed"))
             self.components.append(c)
         return self.components
 
@@ -171,7 +194,7 @@ def _open(src: Path, name: str, digest: str) -> PlantFmu:
     try:
         fmu.pool(1)
     except Exception as e:  # noqa: BLE001
-        raise ConfigError(f"{KEY}: {name}: cannot instantiate it: {str(e).splitlines()[0]}") from None
+        raise ConfigError(fmu.failed(f"cannot instantiate it ({str(e).splitlines()[0]})")) from None
     return fmu
 
 
@@ -201,7 +224,7 @@ def _build(unzipdir: Path, name: str) -> None:
     run's output stays one object) and written to build.log next to the FMU."""
     what = f"plant.model = fmu: building {name} from its sources"
     if shutil.which("cmake") is None:
-        raise UsageError(f"{what} needs cmake and a C compiler (cmake is not on PATH)")
+        raise UsageError(f"{what} needs cmake and a C and C++ compiler (cmake is not on PATH)")
     opts = {"CMAKE_SHARED_LINKER_FLAGS:STRING": "-Wl,--no-as-needed -lm"} if fmpy.system == "linux" else {}
     with tempfile.TemporaryDirectory() as build_dir:
         code = ("import sys; from fmpy.build import build_platform_binary as b; "
@@ -211,8 +234,25 @@ def _build(unzipdir: Path, name: str) -> None:
     log = unzipdir / "build.log"
     log.write_text(done.stdout + done.stderr, encoding="utf-8")
     if done.returncode != 0:
-        lines = [ln.strip() for ln in (done.stdout + done.stderr).splitlines() if ln.strip()]
-        errors = [ln for ln in lines if "error" in ln.lower() and not ln.startswith(("File ", "Traceback"))]
         keep = cache_root() / "fmu" / "last-failed-build.log"
         shutil.copyfile(log, keep)
-        raise UsageError(f"{what} failed: {(errors or lines or ['no output'])[0]} (log: {keep})")
+        raise UsageError(f"{what} failed: {_first_error(done.stderr + chr(10) + done.stdout)} (log: {keep})")
+
+
+def _first_error(text: str) -> str:
+    """The line of a cmake/compiler log that says what went wrong (a compiler error, else the first
+    CMake Error with its indented detail)."""
+    lines = text.splitlines()
+    for ln in lines:
+        if ": error:" in ln:
+            return ln.strip()
+    for i, ln in enumerate(lines):
+        if ln.startswith("CMake Error"):
+            detail = []
+            for nxt in lines[i + 1:]:
+                if nxt.strip() and not nxt.startswith("  "):
+                    break
+                detail.append(nxt.strip())
+            return " ".join([ln.split(" (message)")[0].rstrip(":")] + [d for d in detail if d])
+    rest = [ln.strip() for ln in lines if ln.strip()]
+    return rest[-1] if rest else "no output"

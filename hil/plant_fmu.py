@@ -16,7 +16,7 @@ import ctypes
 import numpy as np
 from fmpy.fmi1 import FMICallException
 
-from hil.fmu_load import INPUTS, KEY, OUTPUTS, PARAMETERS, load
+from hil.fmu_load import INPUTS, OUTPUTS, PARAMETERS, load
 from hil.plant import Array, Flight, drag_factor, jet_force, jets, landed_x
 from hil.valves import Blows
 from host.cli import UsageError
@@ -64,7 +64,6 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
     out_ref = [ctypes.cast(ctypes.addressof(out) + 32 * k, dp) for k in range(P)]
     piece = np.full(P, -1, dtype=np.int64)
     tau = np.zeros(P)
-    used = [False] * P
     landing = np.full(n, np.nan)
     dvx, dvz = np.zeros(n), np.zeros(n)
     jet_x = np.full(n, np.nan)
@@ -73,9 +72,7 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
 
     def begin(k: int, i: int) -> None:
         c = comps[k]
-        if used[k]:
-            s_.fmi2Reset(c)
-        used[k] = True
+        s_.fmi2Reset(c)  # whatever it flew before (in this call or an earlier one)
         par_np[:] = start[i]
         s_.fmi2SetReal(c, vr_start, len(names), par)
         s_.fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0)
@@ -136,6 +133,6 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
             tau[live] = t_new
             piece[live[down | stuck]] = -1
     except FMICallException as e:
-        raise UsageError(f"{KEY}: {fmu.name}: {e}") from None
+        raise UsageError(fmu.failed(e)) from None
     paths = {i: tuple(np.array(v) for v in tr) for i, tr in traced.items()}
     return Flight(landing, np.hypot(dvx, dvz), jet_x, jt.counts, paths)
