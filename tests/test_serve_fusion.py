@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import queue
 import signal
 import socket
@@ -15,9 +16,10 @@ import time
 
 import numpy as np
 
-from flexsort_cli import COMMAND, ROOT, assert_user_error, flexsort
+from flexsort_cli import COMMAND, ROOT, assert_user_error, flexsort, flexsort_here
 from host.fusion.frame_io import stream_frames, write_record
 from host.fusion.render import DepthRenderer, make_scene
+from host.line_feed import Feed
 from host.plan_stream import LinePlanner
 from host.planner import Planner
 from plc_logic.layout import S7_TYPES
@@ -194,15 +196,79 @@ def test_frame_stream_reader_resynchronises_after_a_broken_record():
     assert np.array_equal(items[2].array, frames[1])
 
 
-def test_serve_camera_usage_errors(tmp_path):
+def test_serve_camera_usage_errors(tmp_path, capsys):
     url = "s7://127.0.0.1:1?db=100"
-    assert_user_error(flexsort("serve", "--plc", url, "--nir", "-", stdin=""), "--nir and --frames go together")
-    assert_user_error(flexsort("serve", "--plc", url, "--nir", "-", "--frames", "-", stdin=""), "both be stdin")
-    assert_user_error(flexsort("serve", "--plc", url, "--nir", "tcp://nowhere", "--frames", str(tmp_path),
-                               stdin=""), "--nir 'tcp://nowhere'", "tcp://127.0.0.1:5601")
-    assert_user_error(flexsort("serve", "--plc", url, "--listen", "127.0.0.1:0", "--nir", "-", "--frames",
-                               str(tmp_path), stdin=""), "--listen")
-    assert_user_error(flexsort("serve", "--plc", url, "--nir", str(tmp_path / "missing.jsonl"), "--frames",
-                               str(tmp_path), stdin=""), "cannot open NIR detections")
+    for args, words in (
+            (["--nir", "-"], ["--nir and --frames go together"]),
+            (["--nir", "-", "--frames", "-"], ["both be stdin"]),
+            (["--nir", "tcp://nowhere", "--frames", str(tmp_path)], ["--nir 'tcp://nowhere'", "tcp://127.0.0.1:5601"]),
+            (["--listen", "127.0.0.1:0", "--nir", "-", "--frames", str(tmp_path)], ["--listen"]),
+            (["--nir", str(tmp_path / "missing.jsonl"), "--frames", str(tmp_path)], ["cannot open NIR detections"])):
+        assert_user_error(flexsort_here(capsys, "serve", "--plc", url, *args), *words)
     help_text = flexsort("serve", "--help").stdout
     assert "--nir FILE|-|tcp://HOST:PORT" in help_text and "--frames DIR|FILE|-|tcp://HOST:PORT" in help_text
+
+
+# --- line_feed.Feed: the merge by encoder behind both commands, on real files and pipes ---------
+def ints(stream):
+    return (int(line) for line in stream)
+
+
+def test_feed_merges_replayed_files_in_key_order_even_with_a_slow_reader(tmp_path):
+    (tmp_path / "a").write_text("".join(f"{k}\n" for k in range(0, 40, 2)))
+    (tmp_path / "b").write_text("".join(f"{k}\n" for k in (1, 3, 3, 9, 21, 39, 50)))
+
+    def slow(stream):
+        for k in ints(stream):
+            time.sleep(0.005)
+            yield k
+
+    feed = Feed()
+    feed.source("a", ints, key=int).add_stream(open(tmp_path / "a", "rb"))
+    feed.source("b", slow, key=int).add_stream(open(tmp_path / "b", "rb"))
+    got = [k for _, k in feed.events(lambda: None, 0.01, wait_s=0.0001)]  # files: wait_s does not apply
+    assert got == sorted(list(range(0, 40, 2)) + [1, 3, 3, 9, 21, 39, 50])
+
+
+def test_feed_live_stream_waits_at_most_wait_s_for_a_quiet_one_then_not_until_it_speaks():
+    wait_s = 0.4
+    (ra, wa), (rb, wb) = os.pipe(), os.pipe()
+    feed = Feed()
+    feed.source("a", ints, key=int).add_stream(os.fdopen(ra, "rb"))
+    feed.source("b", ints, key=int).add_stream(os.fdopen(rb, "rb"))
+    written = {}
+
+    def cameras():
+        for at, fd, k in ((0.0, wa, 5), (0.8, wa, 6), (1.1, wb, 3), (1.4, wa, 7)):
+            time.sleep(max(0.0, t0 + at - time.monotonic()))
+            written[k] = time.monotonic()
+            os.write(fd, f"{k}\n".encode())
+        time.sleep(max(0.0, t0 + 2.0 - time.monotonic()))
+        os.close(wb)
+        os.close(wa)
+
+    ticks = []
+    t0 = time.monotonic()
+    threading.Thread(target=cameras, daemon=True).start()
+    got = [(k, time.monotonic()) for _, k in feed.events(lambda: ticks.append(1), 0.05, wait_s)]
+    assert [k for k, _ in got] == [5, 6, 3, 7]
+    delay = {k: t - written[k] for k, t in got}
+    assert delay[5] >= wait_s - 0.02 and delay[7] >= wait_s - 0.02  # held for the quiet stream b ...
+    assert delay[6] < wait_s * 0.75  # ... which then holds nothing back until it delivers (3)
+    assert len(ticks) >= 10  # kept ticking while quiet
+
+
+def test_feed_close_hands_on_what_has_arrived_in_key_order():
+    (ra, wa), (rb, wb) = os.pipe(), os.pipe()
+    feed = Feed()
+    feed.source("a", ints, key=int).add_stream(os.fdopen(ra, "rb"))
+    feed.source("b", ints, key=int).add_stream(os.fdopen(rb, "rb"))
+    os.write(wa, b"1\n2\n")
+    os.write(wb, b"3\n4\n")  # held: a is open and has not passed 3 (wait_s None: as long as it takes)
+    t0 = time.monotonic()
+    threading.Timer(0.3, feed.close).start()
+    got = [(k, time.monotonic() - t0) for _, k in feed.events(lambda: None, 0.05, wait_s=None)]
+    assert [k for k, _ in got] == [1, 2, 3, 4]  # nothing that had arrived is lost
+    assert got[1][1] < 0.25 <= got[2][1]
+    os.close(wa)
+    os.close(wb)

@@ -18,11 +18,11 @@ from host.line_feed import stop_on_signals
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "fuse", help="fuse NIR detections and depth frames into detections for `flexsort plan`",
-        description="Match each NIR detection (class + 2-D box) with the piece the depth camera measured "
-                    "(box a, b and height h), by encoder count and position, and write one fused detection "
-                    "line per NIR detection: {id, encoder, lane, x_m, a_m, b_m, h_m, class, depth, flags, ...}. "
-                    "A gangue the depth camera missed is planned from its NIR box (depth: false, flags: "
-                    "[\"nir-only\"]) unless fusion.policy = \"both-agree\". Bad lines and frames are reported "
+        description="Match each NIR detection (class + 2-D box) with the piece the depth camera measured\n"
+                    "(box a, b and height h), by encoder count and position, and write one fused detection\n"
+                    "line per NIR detection: {id, encoder, lane, x_m, a_m, b_m, h_m, class, depth, flags, ...}.\n"
+                    "A gangue the depth camera missed is planned from its NIR box (depth: false, flags:\n"
+                    "[\"nir-only\"]) unless fusion.policy = \"both-agree\". Bad lines and frames are reported\n"
                     "on stderr and skipped; the stream goes on.",
         epilog="examples:\n"
                "  flexsort fuse --nir nir.jsonl --frames frames/ | flexsort plan\n"
