@@ -218,17 +218,18 @@ def frame_heights(cam: DepthCamera, frame: object, plane: np.ndarray | float,
     return z, n_bad
 
 
-def _padded(a: np.ndarray, k: int) -> np.ndarray:
-    """`a` padded with zeros (False) to a multiple of `k` in both axes (itself when it is one)."""
+def _padded(a: np.ndarray, k: int, fill: float = 0) -> np.ndarray:
+    """`a` padded with `fill` (0, False) to a multiple of `k` in both axes (itself when it is one)."""
     r, c = a.shape
     if r % k == 0 and c % k == 0:
         return a
-    b = np.zeros((-(-r // k) * k, -(-c // k) * k), dtype=a.dtype)  # (np.pad is slow on small arrays)
+    b = np.full((-(-r // k) * k, -(-c // k) * k), fill, dtype=a.dtype)  # (np.pad is slow on small arrays)
     b[:r, :c] = a
     return b
 
 
 _WORD = {2: np.uint16, 4: np.uint32, 8: np.uint64}
+_SPREAD = {2: 0x0101, 4: 0x01010101, 8: 0x0101010101010101}
 
 
 def _any_blocks(a: np.ndarray, k: int = 2) -> np.ndarray:
@@ -242,13 +243,16 @@ def _any_blocks(a: np.ndarray, k: int = 2) -> np.ndarray:
 
 
 def _pool2(a: np.ndarray, how: str) -> np.ndarray:
-    """2x2 blocks of `a` (odd edges padded with 0/False): "any", "all", "sum" or "max"."""
+    """2x2 blocks of `a`: "any", "all", "sum", "min" or "max" (odd edges padded with 0/False, inf for "min")."""
     if how == "any":
         return _any_blocks(a, 2)
-    a = _padded(a, 2)
+    a = _padded(a, 2, np.inf if how == "min" else 0)
     if how == "all":
         rows = a[0::2] & a[1::2]
         return rows.view(np.uint16) == 0x0101
+    if how == "min":
+        rows = np.minimum(a[0::2], a[1::2])
+        return np.minimum(rows[:, 0::2], rows[:, 1::2])
     if how == "max":
         rows = np.maximum(a[0::2], a[1::2])
         return np.maximum(rows[:, 0::2], rows[:, 1::2])
@@ -257,9 +261,17 @@ def _pool2(a: np.ndarray, how: str) -> np.ndarray:
 
 
 def _up(a: np.ndarray, k: int, shape: tuple[int, int]) -> np.ndarray:
-    """Each element of `a` repeated as a k x k block, cut to `shape`."""
+    """Each element of `a` repeated as a k x k block, cut to `shape`. (Bools: each byte times
+    0x01..01 spreads it over a k-byte word; others: k² strided copies.)"""
     r, c = a.shape
-    return np.broadcast_to(a[:, None, :, None], (r, k, c, k)).reshape(r * k, c * k)[:shape[0], :shape[1]]
+    if a.dtype.itemsize == 1 and k in _WORD:  # bool, uint8: byte × 0x01..01 copies it k times
+        wide = (a.view(np.uint8).astype(_WORD[k]) * _WORD[k](_SPREAD[k])).view(a.dtype)
+        return np.repeat(wide, k, axis=0)[:shape[0], :shape[1]]
+    out = np.empty((r * k, c * k), dtype=a.dtype)
+    for i in range(k):
+        for j in range(k):
+            out[i::k, j::k] = a
+    return out[:shape[0], :shape[1]]
 
 
 def _smoothed_heights(z: np.ndarray, m: np.ndarray) -> np.ndarray:
@@ -328,8 +340,11 @@ def _dilate8(a: np.ndarray) -> np.ndarray:
     return out
 
 
-def _flood(image: np.ndarray, markers: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Marker watershed of `image` (4-connected, lowest first) inside `mask`; int32 labels."""
+def _flood(image: np.ndarray, markers: np.ndarray, mask: np.ndarray, cores: bool = False) -> np.ndarray:
+    """Marker watershed of `image` (4-connected, lowest first) inside `mask`; int32 labels.
+
+    `cores`: `markers` are whole regions already decided (not single seeds); only their
+    pixels next to an undecided one are queued, so the flood costs by the undecided pixels."""
     if _watershed_raveled is None:
         return watershed(image, markers, mask=mask).astype(np.int32)
     r, c = image.shape
@@ -339,8 +354,16 @@ def _flood(image: np.ndarray, markers: np.ndarray, mask: np.ndarray) -> np.ndarr
     mm[1:-1, 1:-1] = mask
     out = np.zeros((r + 2, c + 2), dtype=np.int32)
     out[1:-1, 1:-1] = np.where(mask, markers, 0)
+    if cores:
+        free = (mm != 0) & (out == 0)
+        near = free[:-2, 1:-1] | free[2:, 1:-1] | free[1:-1, :-2] | free[1:-1, 2:]
+        seeds = np.zeros_like(free)
+        seeds[1:-1, 1:-1] = near & (out[1:-1, 1:-1] != 0)
+        locs = np.flatnonzero(seeds)
+    else:
+        locs = np.flatnonzero(out)
     try:
-        _watershed_raveled(im.ravel(), np.flatnonzero(out).astype(np.intp),
+        _watershed_raveled(im.ravel(), locs.astype(np.intp),
                            np.array([-(c + 2), -1, 1, c + 2], dtype=np.intp), mm.ravel(),
                            np.array([c + 2, 1], dtype=np.intp), 0.0, out.ravel(), False)
     except (TypeError, ValueError):  # pragma: no cover - its signature changed
@@ -611,14 +634,17 @@ class DepthSegmenter:
         peaks = self._peaks(z, m)
         if len(peaks) < 2:
             return whole
-        ws = self._watershed(z, m, peaks)
+        ws, boxes = self._watershed(z, m, peaks)
         parts = []
-        for j, ssl in enumerate(ndimage.find_objects(ws), start=1):
-            if ssl is None:
+        for j, box in enumerate(boxes, start=1):
+            if box is None:
                 continue
-            mm = ws[ssl] == j
-            parts.append(((slice(sl[0].start + ssl[0].start, sl[0].start + ssl[0].stop),
-                           slice(sl[1].start + ssl[1].start, sl[1].start + ssl[1].stop)), mm, j))
+            pm = ws[box] == j
+            if not pm.any():
+                continue
+            (r, c), pm = _crop((box[0], box[1]), pm)
+            parts.append(((slice(sl[0].start + r.start, sl[0].start + r.stop),
+                           slice(sl[1].start + c.start, sl[1].start + c.stop)), pm, j))
         return (parts, ws) if parts else whole
 
     def _piece(self, sl: tuple[slice, slice], area: int, heights: np.ndarray, start: int,
@@ -649,57 +675,71 @@ class DepthSegmenter:
     def _peaks(self, z: np.ndarray, m: np.ndarray) -> list[tuple[int, int]]:
         """Height peaks of a blob that stand at least split_depth above the saddle to any higher
         one, as 2x2-block positions: searched on 2x2 block means (a quarter of the pixels, a
-        quarter of the noise)."""
+        quarter of the noise). Candidates are the window maxima, highest first; one is merged
+        into an earlier (not lower) one when a straight path to it stays above its level, else
+        when the connected region above its level holds a higher pixel or an earlier candidate."""
         cnt = _pool2(m.view(np.uint8), "sum")
-        mq = cnt > 0
-        zq = _pool2(z, "sum") / np.maximum(cnt, 1).astype(np.float32)  # (0 off the blob: z is)
+        sums = _pool2(z, "sum")
+        zq = sums / np.maximum(cnt, 1).astype(np.float32)  # (0 off the blob: z is)
         w = max(3, self.p.peak_window_px // 2 | 1)
         cand = (zq == _window_max(zq, w)) & (zq > self.cam.min_height_m + self.p.split_depth_m)
         flat = np.flatnonzero(cand)
         if len(flat) <= 1:
             return []
         vals = zq.ravel()[flat]
-        if len(np.unique(vals)) < len(vals):  # equal maxima (a plateau): one pixel per plateau
-            clab, nc = ndimage.label(cand, structure=_EIGHT)
-            if nc <= 1:
-                return []
-            _, first = np.unique(clab.ravel()[flat], return_index=True)
-            flat = flat[first]
-        rr, cc = np.unravel_index(flat, zq.shape)
-        order = np.argsort(-zq[rr, cc], kind="stable")
-        pos = [(int(rr[k]), int(cc[k])) for k in order]
-        kept: list[tuple[int, int]] = [pos[0]]
+        order = np.argsort(-vals, kind="stable")
+        ncol = zq.shape[1]
+        pos = [divmod(int(f), ncol) for f in flat[order]]
+        heights = vals[order].tolist()
         depth = self.p.split_depth_m
-        for k, p in enumerate(pos[1:], start=1):
-            zp = zq[p]
+        kept: list[tuple[int, int]] = [pos[0]]
+        zq4 = None
+        for k in range(1, len(pos)):
+            p, zp = pos[k], heights[k]
             level = zp - depth
-            higher = np.array(pos[:k], dtype=float)
-            # cheap: a straight path (sampled every pixel) to a higher peak that stays above the level
-            n_t = int(np.ceil(np.abs(higher - p).max())) + 2
-            t = np.linspace(0.0, 1.0, n_t)
-            lr = np.rint(higher[:, 0:1] + (p[0] - higher[:, 0:1]) * t).astype(int)
-            lc = np.rint(higher[:, 1:2] + (p[1] - higher[:, 1:2]) * t).astype(int)
-            if np.any(zq[lr, lc].min(axis=1) > level):
+            # cheap: a straight path (sampled every block) to the nearest earlier candidate
+            q = min(pos[:k], key=lambda o: max(abs(o[0] - p[0]), abs(o[1] - p[1])))
+            n = max(abs(q[0] - p[0]), abs(q[1] - p[1]))
+            if all(zq[round(p[0] + (q[0] - p[0]) * i / n), round(p[1] + (q[1] - p[1]) * i / n)] > level
+                   for i in range(1, n)):
                 continue
-            comp, _ = ndimage.label((zq > level) & mq, structure=_EIGHT)
-            if zq[comp == comp[p]].max() > zp:
-                continue
+            # the region above the level, first on 4x4 blocks (their highest 2x2 mean: a block
+            # is above where one of its means is, so the coarse region holds the fine one):
+            # apart there is apart; else on the 2x2 means themselves
+            if zq4 is None:
+                zq4 = _pool2(zq, "max")
+            comp, _ = ndimage.label(zq4 > level, structure=_EIGHT)
+            mine = comp[p[0] // 2, p[1] // 2]
+            if any(comp[o[0] // 2, o[1] // 2] == mine for o in pos[:k]) or zq4[comp == mine].max() > zp:
+                comp, _ = ndimage.label(zq > level, structure=_EIGHT)  # (zq > level > 0: on the blob)
+                mine = comp[p]
+                if any(comp[o] == mine for o in pos[:k]) or zq[comp == mine].max() > zp:
+                    continue
             kept.append(p)
-        if len(kept) < 2:
-            return []
-        self._coarse = (zq, mq)  # reused by _watershed
-        return kept
+        return kept if len(kept) >= 2 else []
 
-    def _watershed(self, z: np.ndarray, m: np.ndarray, peaks: list[tuple[int, int]]) -> np.ndarray:
-        """Labels 1..len(peaks) over the blob: a marker watershed by height (flooding from the
-        peaks down) on the 2x2 block means, then again at full resolution in a band of ±2
-        pixels where two labels meet. (scipy's watershed_ift weighs height *differences*, not
+    def _watershed(self, z: np.ndarray, m: np.ndarray, peaks: list[tuple[int, int]]
+                   ) -> tuple[np.ndarray, list[tuple[slice, slice] | None]]:
+        """Labels 1..len(peaks) over the blob, and a box holding each label: a marker watershed by height (flooding from the
+        peaks down) on the minima of 4x4 pixel blocks (a block on a valley keeps the valley's
+        depth: block means would blur the narrow valley where two pieces touch), then again
+        at full resolution in a band of ±4 pixels where two labels meet, seeded from the
+        pixels just outside it. (scipy's watershed_ift weighs height *differences*, not
         heights, and lets a flood run along a valley floor; skimage's flood is used.)"""
-        zq, mq = self._coarse
-        markers = np.zeros(zq.shape, dtype=np.int32)
-        for j, p in enumerate(peaks, start=1):
-            markers[p] = j
-        wq = _flood(-zq, markers, mq)  # each label is 4-connected to its marker by construction
+        zmin = _pool2(_pool2(np.where(m, z, np.float32(np.inf)), "min"), "min")
+        mq = zmin < np.inf
+        zmin[~mq] = 0
+        markers = np.zeros(zmin.shape, dtype=np.int32)
+        for j, (r, c) in enumerate(peaks, start=1):  # (2x2-block positions)
+            markers[r // 2, c // 2] = j
+        wq = _flood(-zmin, markers, mq).astype(np.uint8 if len(peaks) < 256 else np.int32)
+        # each label is 4-connected to its peak by construction; the refinement below moves
+        # pixels at most one block: a label's pixels lie in its blocks' box grown by a block
+        rows, cols = m.shape
+        boxes = [None if s is None else
+                 (slice(max(4 * s[0].start - 4, 0), min(4 * s[0].stop + 4, rows)),
+                  slice(max(4 * s[1].start - 4, 0), min(4 * s[1].stop + 4, cols)))
+                 for s in ndimage.find_objects(wq, max_label=len(peaks))]
         # band: blocks with a 4-neighbour of another label; ring: the blocks around the band
         band_q = np.zeros_like(mq)
         d = (wq[1:] != wq[:-1]) & (wq[1:] > 0) & (wq[:-1] > 0)
@@ -708,16 +748,16 @@ class DepthSegmenter:
         d = (wq[:, 1:] != wq[:, :-1]) & (wq[:, 1:] > 0) & (wq[:, :-1] > 0)
         band_q[:, 1:] |= d
         band_q[:, :-1] |= d
-        rows, cols = m.shape
-        up = lambda a: np.repeat(np.repeat(a, 2, axis=0), 2, axis=1)[:rows, :cols]  # noqa: E731
-        ws = up(wq)
-        ws[~m] = 0
+        ws = _up(wq, 4, m.shape)
+        ws *= m
         if band_q.any():
-            band = up(band_q) & m
-            ring = up(_dilate8(band_q) & ~band_q) & m
-            rr = np.flatnonzero(ring.any(axis=1) | band.any(axis=1))
-            cc = np.flatnonzero(ring.any(axis=0) | band.any(axis=0))
-            box = (slice(rr[0], rr[-1] + 1), slice(cc[0], cc[-1] + 1))
-            sub = _flood(-z[box], np.where(ring[box], ws[box], 0), band[box] | ring[box])
-            ws[box][band[box]] = sub[band[box]]
-        return ws
+            band = _up(band_q, 4, m.shape) & m
+            ring = _up(_dilate8(band_q) & ~band_q, 4, m.shape) & m
+            ra, ca = ring.any(axis=1) | band.any(axis=1), ring.any(axis=0) | band.any(axis=0)
+            r0, r1 = int(ra.argmax()), len(ra) - int(ra[::-1].argmax())
+            c0, c1 = int(ca.argmax()), len(ca) - int(ca[::-1].argmax())
+            box = (slice(r0, r1), slice(c0, c1))
+            bb = band[box]
+            sub = _flood(-z[box], np.where(ring[box], ws[box], 0), bb | ring[box], cores=True)
+            ws[box][bb] = sub[bb]
+        return ws, boxes
