@@ -169,7 +169,10 @@ def write_section(path: str | Path, section: str, values: dict[str, float],
         raise CalibrationError(f"{path}: cannot update [{section}]: its keys are written in a form "
                                "this command does not edit (dotted keys or an inline table?)")
     directory = path.resolve().parent
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".toml")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".toml")
+    except OSError as e:
+        raise CalibrationError(f"{path}: cannot write: {e.strerror or e}") from None
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(new)
@@ -182,6 +185,9 @@ def write_section(path: str | Path, section: str, values: dict[str, float],
             os.umask(umask)
             os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
+    except OSError as e:
+        os.unlink(tmp)
+        raise CalibrationError(f"{path}: cannot write: {e.strerror or e}") from None
     except BaseException:
         os.unlink(tmp)
         raise

@@ -133,6 +133,12 @@ def test_write_refuses_a_fit_the_config_rejects(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["line.toml", "t.csv"]  # no temporary left
 
 
+def test_write_into_a_missing_folder_is_one_line(tmp_path, trials, capsys):
+    target = tmp_path / "no-such-folder" / "line.toml"
+    assert_user_error(flexsort_here(capsys, "calibrate", trials, "--write", target), str(target), "cannot write")
+    assert not target.parent.exists()
+
+
 def test_write_refuses_a_file_that_is_not_toml(tmp_path, trials):
     cfg = tmp_path / "broken.toml"
     cfg.write_text("[model\nk1 = 1\n")
