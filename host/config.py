@@ -211,6 +211,9 @@ class Config(SimpleNamespace):
     def with_values(self, values: dict[str, Any]) -> "Config":
         """A copy with some keys replaced (dotted paths, typed values), re-validated."""
         flat = {f"{s}.{k}": v for s, d in self.as_dict().items() for k, v in d.items()}
+        unknown = sorted(set(values) - set(flat))
+        if unknown:
+            raise ConfigError(f"{unknown[0]}: unknown key")
         flat.update(values)
         return _build(flat)
 

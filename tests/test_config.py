@@ -169,3 +169,10 @@ def test_include_and_override(tmp_path):
     cfg = load_config(p)
     assert cfg.belt.speed_mps == 2.0 and cfg.geometry.target_m == 1.0
     assert cfg.encoder.pulses_per_m == 10000.0
+
+
+def test_with_values_refuses_an_unknown_key():
+    cfg = load_config()
+    assert cfg.with_values({"belt.speed_mps": 1.6}).belt.speed_mps == 1.6
+    with pytest.raises(ConfigError, match=r"belt\.speed: unknown key"):
+        cfg.with_values({"belt.speed": 1.6})  # a typo used to be dropped silently
