@@ -217,6 +217,16 @@ def test_an_unreachable_plc_is_one_line_exit_1():
         open_transport(f"modbus+tcp://127.0.0.1:{port}").connect()
 
 
+def test_blow_usage_errors_say_what_to_type():
+    proc = flexsort("plc", "blow", "--plc", "s7://127.0.0.1:1", "--lane", "0", "--ports", "zz")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "--ports: 'zz' is not a port mask (e.g. 0x3F" in proc.stderr.strip().splitlines()[-1]
+    assert_user_error(flexsort("plc", "blow", "--plc", "s7://127.0.0.1:1", "--lane", "9", "--ports", "0x3"),
+                      "--lane 9", "0..3")
+    assert_user_error(flexsort("plc", "blow", "--plc", "s7://127.0.0.1:1", "--lane", "0", "--ports", "0"),
+                      "--ports")
+
+
 def test_download_command_skips_coal_and_error_lines_with_notes():
     lines = [json.dumps({"id": "a", "lane": 1, "fire_pulse": 5000, "port_mask": 7, "blow_s": 0.02,
                          "saturated": False}),

@@ -81,7 +81,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_config_args(bl)
     bl.add_argument("--plc", required=True, metavar="URL", help="the PLC")
     bl.add_argument("--lane", type=int, required=True, help="lane 0..belt.lanes-1")
-    bl.add_argument("--ports", type=lambda v: int(v, 0), required=True, metavar="MASK",
+    bl.add_argument("--ports", type=_mask, required=True, metavar="MASK",
                     help="port bit mask (bit j = port j of the lane's grid), e.g. 0x3F")
     bl.add_argument("--duration", type=float, default=0.05, metavar="S", help="blow time (s, default 0.05)")
     bl.add_argument("--after", type=float, default=0.2, metavar="S",
@@ -100,6 +100,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     em.add_argument("--encoder-start", type=int, default=0, metavar="N", help="encoder count at start (default 0)")
     em.add_argument("--valves", action="store_true", help="also print every valve change as a JSON line")
     em.set_defaults(func=_emulate)
+
+
+def _mask(text: str) -> int:
+    """A port mask: decimal, 0x hex or 0b binary."""
+    try:
+        return int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port mask (e.g. 0x3F, 0b1001 or 9)") from None
 
 
 def note(command: str) -> Callable[[str], None]:
