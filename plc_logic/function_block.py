@@ -52,7 +52,6 @@ M32 = 0xFFFFFFFF
 NOT_FIRED = FLAG["not_fired"]
 _RUNNING = STATUS_BIT["running"]
 _TRIPPED = STATUS_BIT["running"] | STATUS_BIT["tripped"]
-FREE, PENDING, BLOWING = 0, 1, 2
 
 
 class FBParams(NamedTuple):
@@ -101,7 +100,6 @@ class FunctionBlock:
         self._flags = [0] * n
         self._on_pulse = [0] * n
         self._on_us = [0] * n
-        self._state = [FREE] * n
         self._free = list(range(n))  # a heap: the lowest free slot first
         self._pending: list[tuple[int, int]] = []  # heap (fire pulse unwrapped, slot)
         self._active: list[tuple[int, int]] = []  # heap (close time unwrapped, slot)
@@ -239,7 +237,6 @@ class FunctionBlock:
                 dur, flags = p.max_duration_us, FLAG["clamped"]
                 self.clamped = (self.clamped + 1) & M32
             slot = heapq.heappop(self._free)
-            self._state[slot] = PENDING
             self._seq[slot], self._lane[slot], self._fire[slot] = seq, lane, pulse
             self._mask[slot], self._dur[slot], self._flags[slot] = mask, dur, flags
             heapq.heappush(self._pending, (self._enc_u + wrap_i32(pulse - self._enc), slot))
@@ -253,7 +250,6 @@ class FunctionBlock:
             self._skip(image, slot, FLAG["watchdog"])
         else:
             self.executed = (self.executed + 1) & M32
-            self._state[slot] = BLOWING
             self._on_pulse[slot], self._on_us[slot] = self._enc, self._now
             heapq.heappush(self._active, (self._now_u + self._dur[slot], slot))
             lane = self._lane[slot]
@@ -275,7 +271,6 @@ class FunctionBlock:
         self._release(slot)
 
     def _release(self, slot: int) -> None:
-        self._state[slot] = FREE
         heapq.heappush(self._free, slot)
 
     def _log(self, image: bytearray, record: FireRecord) -> None:
