@@ -92,7 +92,10 @@ def run_realtime(cfg: Config, scenario: str = "", listen: str | None = None, pro
                     on_valves=lambda t, ev: valves.switch(t_us(t), [ev]))
     transport = None
     try:
-        url = plc.start()
+        try:
+            url = plc.start()
+        except (OSError, RuntimeError, ValueError) as e:  # as `plc emulate` reports a listen failure
+            raise UsageError(f"hil --realtime: cannot serve the soft PLC on {url}: {e}") from None
         transport = open_transport(url, cfg.plc.db_number, cfg.plc.timeout_s)
         dl = Downloader(transport, layout, cfg)
         dl.connect()

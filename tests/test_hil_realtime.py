@@ -41,3 +41,12 @@ def test_realtime_over_a_real_protocol_fires_what_virtual_time_fires(listen, fas
     m = metrics(rt)
     assert m["blow_onset_error_mm"]["p99"] <= onset_floor_mm(cfg) + 0.2
     assert m["sorting_performance"] == pytest.approx(metrics(fast)["sorting_performance"], abs=0.1)
+
+
+def test_a_soft_plc_that_cannot_listen_is_one_line_naming_the_url(capsys):
+    from flexsort_cli import assert_user_error, flexsort_here
+
+    line = assert_user_error(flexsort_here(capsys, "hil", "run", "paper", "--set", "sim.duration_s=1", "--realtime",
+                                           "--no-progress", "--listen", "s7://no-such-host.invalid:0"),
+                             "hil --realtime", "no-such-host.invalid")
+    assert "cannot serve the soft PLC on s7://" in line
