@@ -31,13 +31,8 @@ class DepthPath:
         self.cfg, self.belt, self.pieces, self.det = cfg, belt, pieces, det
         self.cam = DepthCamera.from_config(cfg)
         self.ppm = cfg.encoder.pulses_per_m
-        # noise-free frames from the renderer, the pixel noise from a bank drawn once (a fresh
-        # window of it per frame): the per-pixel draws would cost more than the segmentation
-        self.renderer = DepthRenderer(cfg, noise_m=0.0)
-        n_px = self.cam.rows * self.cam.cols
-        sigma = cfg.vision.depth_noise_m / self.cam.unit_m
-        self.noise = (rng.standard_normal(4 * n_px, dtype=np.float32) * np.float32(sigma)) if sigma > 0 else None
-        self.rng = rng
+        # the renderer's pixel noise is a fresh window of a bank drawn once per run
+        self.renderer = DepthRenderer(cfg, noise_m=cfg.vision.depth_noise_m, seed=int(rng.integers(2 ** 63)))
         self.errors: list[str] = []
         self.fuser = Fuser(cfg, on_error=self.errors.append)
         w = cfg.belt.lane_width_m
@@ -70,9 +65,6 @@ class DepthPath:
         lo = np.searchsorted(s, travel - self.hi - self.reach, "left")
         hi = np.searchsorted(s, travel - self.lo + self.reach, "right")
         frame = self.renderer.render(self.truth[lo:hi], encoder)
-        if self.noise is not None:
-            o = int(self.rng.integers(0, len(self.noise) - frame.size))
-            frame += self.noise[o:o + frame.size].reshape(frame.shape)
         self.frames += 1
         return self.fuser.feed_frame(frame, int(wrap_int32(encoder)), frame_id=self.frames)
 

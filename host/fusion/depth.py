@@ -17,6 +17,7 @@ with several peaks is split, by a marker watershed (`ndimage.watershed_ift`) on 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 from scipy import ndimage
@@ -371,6 +372,17 @@ def _flood(image: np.ndarray, markers: np.ndarray, mask: np.ndarray, cores: bool
     return out[1:-1, 1:-1]
 
 
+def _crop2(sl: tuple[slice, slice], m: np.ndarray) -> tuple[tuple[slice, slice], np.ndarray]:
+    """`_crop` for a mask spread from 2x2 blocks over its box: each edge row and column of
+    blocks holds a pixel, so the box shrinks by at most one pixel on each side."""
+    r0 = 0 if m[0].any() else 1
+    r1 = len(m) if m[-1].any() else len(m) - 1
+    c0 = 0 if m[:, 0].any() else 1
+    c1 = m.shape[1] if m[:, -1].any() else m.shape[1] - 1
+    return ((slice(sl[0].start + r0, sl[0].start + r1), slice(sl[1].start + c0, sl[1].start + c1)),
+            m[r0:r1, c0:c1])
+
+
 def _crop(sl: tuple[slice, slice], m: np.ndarray) -> tuple[tuple[slice, slice], np.ndarray]:
     """Shrink a slice (and its mask) to the mask's bounding box."""
     ra, ca = m.any(axis=1), m.any(axis=0)
@@ -380,11 +392,36 @@ def _crop(sl: tuple[slice, slice], m: np.ndarray) -> tuple[tuple[slice, slice], 
             m[r0:r1, c0:c1])
 
 
+def _material_threshold(cam: DepthCamera, plane: np.ndarray | float) -> np.ndarray:
+    """The least raw reading (float32; per canonical pixel for a tilted plane) whose height,
+    computed as frame_heights does (float32 count × unit − plane), exceeds min_height_m: a
+    raw frame thresholded against it gives exactly the mask of its heights."""
+    u, mh = np.float32(cam.unit_m), np.float32(cam.min_height_m)
+    p = np.float32(plane) if np.isscalar(plane) else plane
+
+    def height(t: np.ndarray) -> np.ndarray:
+        return t * u - p
+
+    t = np.asarray((mh + p) / u, dtype=np.float32)
+    for _ in range(64):  # a few ulps at most
+        over = height(t) > mh
+        below = height(np.nextafter(t, np.float32(-np.inf))) > mh  # a smaller reading is material too
+        if not below.any() and over.all():
+            break
+        t = np.where(below, np.nextafter(t, np.float32(-np.inf)), np.where(over, t, np.nextafter(t, np.float32(np.inf))))
+    return t.astype(np.float32)
+
+
 class DepthSegmenter:
     """Streaming depth segmentation: `feed(frame, encoder)` → pieces completed by that frame.
 
     `encoder` must be unwrapped (monotone int); order and repeats are checked here.
     `frontier_s` (m): every piece whose centre has a belt-fixed position below it is out.
+
+    The mosaic is two row buffers: the material mask (a frame's rows thresholded on arrival)
+    and the heights, which are written only where material is (the boxes of the blobs found
+    on the mask) and read only under the mask: most of a belt is bare, and a frame's heights
+    would cost more to store than to segment.
     """
 
     def __init__(self, cam: DepthCamera, params: SegmentParams) -> None:
@@ -392,15 +429,21 @@ class DepthSegmenter:
         self.p = params
         self.stats = SegmentStats()
         self._plane = cam.plane_m()
+        if np.isscalar(self._plane):
+            self._plane_lo = self._plane_hi = np.float32(self._plane)
+        else:
+            self._plane_lo, self._plane_hi = self._plane.min(), self._plane.max()
+        self._raw_thr = _material_threshold(cam, self._plane)
         cap = 3 * cam.rows + params.max_rows + 16
-        self._buf = np.zeros((cap, cam.cols), dtype=np.float32)
+        self._buf = np.zeros((cap, cam.cols), dtype=np.float32)  # heights (valid under the mask)
+        self._mbuf = np.zeros((cap + 8, -(-cam.cols // 8) * 8), dtype=bool)  # material (False-padded)
         self._valid = np.ones(cap, dtype=bool)  # False for a row of a coverage gap
         self._base = 0  # belt row of _buf[0]
         self._start = 0  # first belt row not yet segmented (or carried)
         self._hi: int | None = None  # newest belt row written
         self._last_encoder: int | None = None
         self._next_id = 0
-        self._mask = np.zeros((-(-cap // 8) * 8 + 64, -(-cam.cols // 8) * 8), dtype=bool)  # threshold scratch
+        self._pending: tuple[int, int, Callable[[int, int, int, int, np.ndarray], None]] | None = None
 
     # -- geometry ---------------------------------------------------------------------
     @property
@@ -416,7 +459,7 @@ class DepthSegmenter:
     def _reset(self, first_row: int, gap_below: bool) -> None:
         """Empty mosaic whose first live row is `first_row` (row first_row−1 invalid after a gap)."""
         self._base = first_row - 1
-        self._buf[:] = 0
+        self._mbuf[:] = False
         self._valid[:] = True
         self._valid[0] = not gap_below
         self._start = first_row
@@ -432,15 +475,54 @@ class DepthSegmenter:
         i0 = keep_from - self._base
         if cap > len(self._buf):
             buf = np.zeros((cap, self.cam.cols), dtype=np.float32)
+            mbuf = np.zeros((cap + 8, self._mbuf.shape[1]), dtype=bool)
             valid = np.ones(cap, dtype=bool)
             buf[:n_keep] = self._buf[i0:i0 + n_keep]
+            mbuf[:n_keep] = self._mbuf[i0:i0 + n_keep]
             valid[:n_keep] = self._valid[i0:i0 + n_keep]
-            self._buf, self._valid = buf, valid
+            self._buf, self._mbuf, self._valid = buf, mbuf, valid
         else:
             self._buf[:n_keep] = self._buf[i0:i0 + n_keep]  # (numpy buffers overlapping copies)
+            self._mbuf[:n_keep] = self._mbuf[i0:i0 + n_keep]
             self._valid[:n_keep] = self._valid[i0:i0 + n_keep]
             # rows past n_keep are written (frame rows or gap fill) before they are read
         self._base = keep_from
+
+    def _intake(self, frame: np.ndarray, n_new: int, top: int, mask: np.ndarray
+                ) -> tuple[Callable[[int, int, int, int, np.ndarray], None], int]:
+        """Check the first `n_new` canonical rows of a frame and write their material mask into
+        `mask` (mosaic order: reversed) → (a function writing the heights of belt rows
+        [k0, k1) × columns [c0, c1) of this frame into an array, the invalid pixel count).
+
+        The usual frame is checked by its extremes alone (two reductions) and thresholded on
+        its raw counts; one with invalid pixels is converted whole (invalid pixels → 0)."""
+        cam = self.cam
+        canon = cam.canonical(frame)
+        rows = canon[:n_new]
+        u = np.float32(cam.unit_m)
+        lim = np.float32(cam.max_height_m)
+        lo, hi = rows.min(), rows.max()
+        if (np.float32(lo) * u - self._plane_hi >= -lim) and (np.float32(hi) * u - self._plane_lo <= lim):
+            thr = self._raw_thr if self._raw_thr.ndim == 0 else self._raw_thr[:n_new][::-1]
+            np.greater_equal(rows[::-1], thr, out=mask)
+            plane = self._plane
+
+            def heights(k0: int, k1: int, c0: int, c1: int, out: np.ndarray) -> None:
+                i0, i1 = top - k1 + 1, top - k0 + 1  # canonical rows, reversed below
+                np.multiply(canon[i0:i1, c0:c1][::-1], u, out=out, dtype=np.float32, casting="unsafe")
+                if np.isscalar(plane):
+                    if plane:
+                        out -= np.float32(plane)
+                else:
+                    out -= plane[i0:i1, c0:c1][::-1]
+            return heights, 0
+        z, n_bad = frame_heights(cam, frame, self._plane, slice(0, n_new), reverse=True)
+        np.greater(z, cam.min_height_m, out=mask)
+        k_lo = top - n_new + 1
+
+        def stored(k0: int, k1: int, c0: int, c1: int, out: np.ndarray) -> None:
+            out[...] = z[k0 - k_lo:k1 - k_lo, c0:c1]
+        return stored, n_bad
 
     def feed(self, frame: object, encoder: int, frame_no: int | None = None) -> list[DepthPiece]:
         """Add one frame (raw layout, encoder at capture, unwrapped) → the pieces it completes.
@@ -461,16 +543,17 @@ class DepthSegmenter:
             self._last_encoder = encoder
             self.stats.frames += 1
             return []
+        _check_frame(cam, frame)
+        assert isinstance(frame, np.ndarray)
         gap = self._hi is not None and new_lo - self._hi - 1 > cam.max_gap_rows
-        # canonical row i is belt row top − i: the mosaic holds the rows reversed
-        if self._hi is None or gap:  # a new mosaic: heights checked apart, then copied in
-            z, n_bad = frame_heights(cam, frame, self._plane, slice(0, n_new), reverse=True)
-        else:  # the heights go straight into the mosaic's new rows (past _hi: not read yet)
-            _check_frame(cam, frame)
+        direct = self._hi is not None and not gap  # the mask goes straight into its mosaic rows
+        if direct:  # (rows past _hi: not read before they are written)
             self._ensure(top)
             b = self._base
-            z, n_bad = frame_heights(cam, frame, self._plane, slice(0, n_new),
-                                     out=self._buf[new_lo - b:top + 1 - b], reverse=True)
+            mask = self._mbuf[new_lo - b:top + 1 - b, :cam.cols]
+        else:
+            mask = np.empty((n_new, cam.cols), dtype=bool)
+        heights, n_bad = self._intake(frame, n_new, top, mask)
         self._last_encoder = encoder
         self.stats.frames += 1
         self.stats.invalid_pixels += n_bad
@@ -487,13 +570,17 @@ class DepthSegmenter:
         b = self._base
         if self._hi + 1 < new_lo:  # a small gap: repeat the last row
             self._buf[self._hi + 1 - b:new_lo - b] = self._buf[self._hi - b]
+            self._mbuf[self._hi + 1 - b:new_lo - b] = self._mbuf[self._hi - b]
             self._valid[self._hi + 1 - b:new_lo - b] = True
-        dest = self._buf[new_lo - b:top + 1 - b]
-        if not np.shares_memory(z, dest):
-            dest[:] = z
+        if not direct:
+            self._mbuf[new_lo - b:top + 1 - b, :cam.cols] = mask
         self._valid[new_lo - b:top + 1 - b] = True
         self._hi = top
-        return pieces + self._segment(encoder, seq, final=None)
+        self._pending = (new_lo, top, heights)  # the new rows' heights, written where blobs are
+        try:
+            return pieces + self._segment(encoder, seq, final=None)
+        finally:
+            self._pending = None
 
     def flush(self) -> list[DepthPiece]:
         """End of the stream: the carried blobs are measured as they are (flagged `edge-cut`)."""
@@ -502,23 +589,34 @@ class DepthSegmenter:
         return self._segment(self._last_encoder or 0, self.stats.frames - 1, final="edge-cut")
 
     # -- segmentation -----------------------------------------------------------------
-    def _threshold(self, region: np.ndarray) -> np.ndarray:
-        """Material mask of the region (a view of a reused buffer, False-padded to multiples of 8)."""
-        rows, cols = region.shape
+    def _region_mask(self) -> np.ndarray:
+        """Material mask of the live rows, False-padded to a multiple of 8 rows and columns."""
+        i0 = self._start - self._base
+        rows = self._hi - self._start + 1
         r8 = -(-rows // 8) * 8
-        if self._mask.shape[0] < r8:
-            self._mask = np.zeros((r8 + 64, self._mask.shape[1]), dtype=bool)
-        np.greater(region, self.cam.min_height_m, out=self._mask[:rows, :cols])
-        self._mask[rows:r8] = False
-        return self._mask[:r8]
+        self._mbuf[i0 + rows:i0 + r8] = False  # (rows past _hi: written when their frame comes)
+        return self._mbuf[i0:i0 + r8]
+
+    def _fill(self, fsl: tuple[slice, slice]) -> None:
+        """Write the heights of the newest frame's rows inside `fsl` (live-row coordinates)."""
+        if self._pending is None:
+            return
+        new_lo, top, heights = self._pending
+        k0 = max(self._start + fsl[0].start, new_lo)
+        k1 = min(self._start + fsl[0].stop, top + 1)
+        if k0 < k1:
+            b = self._base
+            heights(k0, k1, fsl[1].start, fsl[1].stop, self._buf[k0 - b:k1 - b, fsl[1]])
 
     def _blobs(self, padded: np.ndarray, rows: int, cols: int) -> list[tuple[tuple[slice, slice], np.ndarray]]:
         """Connected blobs of the mask `padded[:rows, :cols]` as (slice, mask in the slice).
 
         Blobs are the 8-connected components of the mask's 2x2 blocks (pixels 2 apart or closer
         count as one blob). Labelling a whole frame costs by the pixel, bare belt or not, so the
-        blocks are first grouped on 8x8 blocks (1/64 of the pixels), and each group's 2x2 blocks
-        are labelled in the group's own small slice (a group holds whole blobs)."""
+        blocks are first grouped on 8x8 blocks (1/64 of the pixels; a group holds whole blobs),
+        and the groups' 2x2 blocks, each group's box side by side in one strip, are labelled in
+        one call (a call has a fixed cost of its own). The newest rows' heights are written in
+        the groups' boxes on the way."""
         mask = padded[:rows, :cols]
         c2 = _any_blocks(padded, 2)  # (padded's shape is a multiple of 8: no copies)
         c8 = _any_blocks(c2, 4)
@@ -526,27 +624,44 @@ class DepthSegmenter:
         out: list[tuple[tuple[slice, slice], np.ndarray]] = []
         if ng == 0:
             return out
+        groups = []
+        width = height = 0
         for gi, gsl in enumerate(ndimage.find_objects(glab), start=1):
+            self._fill((slice(8 * gsl[0].start, min(8 * gsl[0].stop, rows)),
+                        slice(8 * gsl[1].start, min(8 * gsl[1].stop, cols))))
             gpatch = glab[gsl]
             csl = (slice(4 * gsl[0].start, 4 * gsl[0].stop), slice(4 * gsl[1].start, 4 * gsl[1].stop))
             sub = c2[csl]
             crowded = ng > 1 and np.count_nonzero(gpatch) != np.count_nonzero(gpatch == gi)
             if crowded:  # another group's blocks lie in this one's box
                 sub = sub & _up(gpatch == gi, 4, sub.shape)
-            slab, ns = ndimage.label(sub, structure=_EIGHT)
-            if ns == 1:
-                parts = [(csl, sub)]
-            else:
-                parts = [((slice(csl[0].start + s[0].start, csl[0].start + s[0].stop),
-                           slice(csl[1].start + s[1].start, csl[1].start + s[1].stop)), slab[s] == j)
-                         for j, s in enumerate(ndimage.find_objects(slab), start=1)]
-            for psl, pm in parts:
+            groups.append((csl, sub, crowded, width))
+            width += sub.shape[1] + 1  # (a False column between boxes)
+            height = max(height, sub.shape[0])
+        strip = np.zeros((height, width), dtype=bool)
+        for csl, sub, _, x0 in groups:
+            strip[:sub.shape[0], x0:x0 + sub.shape[1]] = sub
+        slab, _ = ndimage.label(strip, structure=_EIGHT)
+        objs = ndimage.find_objects(slab)
+        # (labels run in the strip's raster order, not group by group: a box's column says whose)
+        owner = np.searchsorted([x0 for *_, x0 in groups], [s[1].start for s in objs], side="right") - 1
+        parts_of: list[list[int]] = [[] for _ in groups]
+        for j, g in enumerate(owner.tolist()):
+            parts_of[g].append(j)
+        for (csl, sub, crowded, x0), js in zip(groups, parts_of):
+            single = len(js) == 1
+            for j in js:
+                s = objs[j]
+                psl = (slice(csl[0].start + s[0].start, csl[0].start + s[0].stop),
+                       slice(csl[1].start + s[1].start - x0, csl[1].start + s[1].stop - x0))
                 fsl = (slice(2 * psl[0].start, min(2 * psl[0].stop, rows)),
                        slice(2 * psl[1].start, min(2 * psl[1].stop, cols)))
                 fm = mask[fsl]
-                if (crowded or ns > 1) and np.count_nonzero(c2[psl]) != np.count_nonzero(pm):
-                    fm = fm & _up(pm, 2, fm.shape)  # other blocks in its box: keep its own pixels
-                out.append(_crop(fsl, fm))
+                if crowded or not single:
+                    pm = slab[s] == j + 1
+                    if np.count_nonzero(c2[psl]) != np.count_nonzero(pm):
+                        fm = fm & _up(pm, 2, fm.shape)  # other blocks in its box: keep its own pixels
+                out.append(_crop2(fsl, fm))
         return out
 
     def _segment(self, encoder: int, frame_no: int, final: str | None) -> list[DepthPiece]:
@@ -556,7 +671,8 @@ class DepthSegmenter:
         b, start, hi = self._base, self._start, self._hi
         region = self._buf[start - b:hi + 1 - b]
         rows = len(region)
-        blobs = self._blobs(self._threshold(region), rows, region.shape[1])
+        mregion = self._region_mask()
+        blobs = self._blobs(mregion, rows, region.shape[1])
         carry_from = rows  # first region row still carried
         pieces: list[DepthPiece] = []
         finished: list[tuple[tuple[slice, slice], np.ndarray]] = []  # to clear from the mosaic
@@ -617,7 +733,7 @@ class DepthSegmenter:
         # forget everything below the carried rows; clear finished blobs above them
         for sl, m in finished:
             if sl[0].stop > carry_from:
-                region[sl][m] = 0
+                mregion[sl][m] = False
         self._start = start + carry_from
         self.stats.pieces += len(pieces)
         return pieces

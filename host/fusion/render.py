@@ -63,8 +63,19 @@ class TruthPiece:
         return min(max(int(self.y_m // lane_width_m), 0), lanes - 1)
 
 
+NOISE_BANK_FRAMES = 4  # frames' worth of pixel noise drawn once; each frame takes a window of it
+
+
 class DepthRenderer:
-    """Renders height maps of TruthPieces as the configured depth camera delivers them."""
+    """Renders height maps of TruthPieces as the configured depth camera delivers them.
+
+    A frame is the bare belt (the belt plane in the camera's counts, with Gaussian pixel
+    noise of `noise_m`, 1 sigma, on every pixel) with the pieces drawn over it in their own
+    windows. The noise comes from a bank of `NOISE_BANK_FRAMES` frames' worth of independent
+    draws made once: each frame takes a window of it at a random offset (a window of an
+    i.i.d. sequence is i.i.d.; drawing 300 000 fresh normals a frame would cost more than
+    segmenting it). Where the belt plane reads one count everywhere, the noisy bare belt is
+    kept as delivered (dtype, rounding) in a bank of its own: a frame starts as a copy."""
 
     def __init__(self, cfg: Config, noise_m: float = 0.001, dropout: float = 0.0, seed: int = 0,
                  dtype: type = np.float32) -> None:
@@ -73,55 +84,121 @@ class DepthRenderer:
         self.dropout = dropout  # share of pixels returned as NaN (float) or 0 (integer)
         self.rng = np.random.default_rng(seed)
         self.dtype = np.dtype(dtype)
-        self._x = self.cam.row_x()
-        self._y = self.cam.col_y()
-        self._plane = self.cam.plane_m()
+        cam = self.cam
+        self._xf = cam.row_x().astype(np.float32)
+        self._yf = cam.col_y().astype(np.float32)
+        self._plane = cam.plane_m()
+        unit = np.float32(cam.unit_m)
+        plane = np.broadcast_to(np.float32(self._plane), (cam.rows, cam.cols))
+        self._plane_counts = np.ascontiguousarray(plane / unit, dtype=np.float32)  # bare belt, counts
+        self._level = float(self._plane_counts.flat[0]) if np.ptp(self._plane_counts) == 0 else None
+        self._bank: np.ndarray | None = None  # noise (+ the level, when there is one), counts
+        self._bare_bank: np.ndarray | None = None  # level + noise as delivered
+        self._bare: np.ndarray | None = None  # the noise-free bare belt as delivered
+
+    # -- drawing ------------------------------------------------------------------------
+    def _surfaces(self, pieces: Sequence[TruthPiece], encoder: int, scale: float
+                  ) -> Iterator[tuple[tuple[slice, slice], np.ndarray]]:
+        """Each piece's window (canonical pixels) and its upper surface there, `scale` × metres
+        above the belt (float32, NaN off the piece: np.fmax ignores it; a fresh array)."""
+        cam = self.cam
+        ppm, pa, pc = cam.pulses_per_m, cam.pixel_along_m, cam.pixel_across_m
+        x_lo, y_lo = cam.upstream_edge_m, cam.across_origin_m
+        with np.errstate(invalid="ignore"):  # sqrt of a negative: NaN, off the piece
+            for p in pieces:
+                xc, yc = p.x_at(encoder, ppm), p.y_m
+                ha, hb = p.box_a_m / 2, p.box_b_m / 2
+                i0 = max(int(math.floor((xc - ha - x_lo) / pa)), 0)
+                i1 = min(int(math.ceil((xc + ha - x_lo) / pa)) + 1, cam.rows)
+                j0 = max(int(math.floor((yc - hb - y_lo) / pc)), 0)
+                j1 = min(int(math.ceil((yc + hb - y_lo) / pc)) + 1, cam.cols)
+                if i0 >= i1 or j0 >= j1:
+                    continue
+                dx = self._xf[i0:i1] - np.float32(xc)
+                dy = self._yf[j0:j1] - np.float32(yc)
+                # 1 − r², r the pixel centre's distance in the ellipse's axes over its
+                # semi-axes: 1 − (A dx² + B dx dy + C dy²)
+                c, s = math.cos(p.yaw_rad), math.sin(p.yaw_rad)
+                ia, ib = 4 / (p.a_m * p.a_m), 4 / (p.b_m * p.b_m)
+                qa, qb, qc = c * c * ia + s * s * ib, 2 * c * s * (ia - ib), s * s * ia + c * c * ib
+                q = np.add.outer(1 - np.float32(qa) * dx * dx, np.float32(-qc) * dy * dy)
+                q -= np.multiply.outer(np.float32(qb) * dx, dy)
+                np.sqrt(q, out=q)
+                half = np.float32(p.h_m / 2 * scale)
+                q *= half
+                q += half  # the ellipsoid's top: h/2 (1 + sqrt(1 − r²))
+                yield (slice(i0, i1), slice(j0, j1)), q
 
     def heights(self, pieces: Sequence[TruthPiece], encoder: int) -> np.ndarray:
         """Noise-free heights above the belt (m), canonical layout (rows along, row 0 upstream)."""
-        cam = self.cam
-        z = np.zeros((cam.rows, cam.cols), dtype=np.float32)
-        ppm, pa, pc = cam.pulses_per_m, cam.pixel_along_m, cam.pixel_across_m
-        x_lo, y_lo = cam.upstream_edge_m, cam.across_origin_m
-        for p in pieces:
-            xc, yc = p.x_at(encoder, ppm), p.y_m
-            ha, hb = p.box_a_m / 2, p.box_b_m / 2
-            i0 = max(int(math.floor((xc - ha - x_lo) / pa)), 0)
-            i1 = min(int(math.ceil((xc + ha - x_lo) / pa)) + 1, cam.rows)
-            j0 = max(int(math.floor((yc - hb - y_lo) / pc)), 0)
-            j1 = min(int(math.ceil((yc + hb - y_lo) / pc)) + 1, cam.cols)
-            if i0 >= i1 or j0 >= j1:
-                continue
-            dx = (self._x[i0:i1] - xc)[:, None]
-            dy = (self._y[j0:j1] - yc)[None, :]
-            c, s = math.cos(p.yaw_rad), math.sin(p.yaw_rad)
-            u = (dx * c + dy * s) / (p.a_m / 2)
-            v = (-dx * s + dy * c) / (p.b_m / 2)
-            q = 1.0 - u * u - v * v
-            half = p.h_m / 2
-            top = np.where(q >= 0, half * (1.0 + np.sqrt(np.maximum(q, 0.0))), 0.0)
-            np.maximum(z[i0:i1, j0:j1], top.astype(np.float32), out=z[i0:i1, j0:j1])
+        z = np.zeros((self.cam.rows, self.cam.cols), dtype=np.float32)
+        for win, top in self._surfaces(pieces, encoder, 1.0):
+            np.fmax(z[win], top, out=z[win])
         return z
 
-    def render(self, pieces: Sequence[TruthPiece], encoder: int) -> np.ndarray:
-        """One raw frame at `encoder`: heights + belt plane + noise, in the camera's units, dtype, layout."""
-        cam = self.cam
-        z = self.heights(pieces, encoder)
-        if self.noise_m > 0:
-            z += self.rng.standard_normal(z.shape, dtype=np.float32) * np.float32(self.noise_m)
-        z += self._plane
-        counts = z / np.float32(cam.unit_m)
-        if self.dropout > 0:
-            holes = self.rng.random(z.shape) < self.dropout
+    def _as_delivered(self, counts: np.ndarray, out: np.ndarray) -> None:
+        """Counts (float32, overwritten) into `out` in the camera's dtype (integers rounded and
+        clipped; NaN, in an integer type, to its minimum)."""
         if self.dtype.kind == "f":
-            out = counts.astype(self.dtype)
-            if self.dropout > 0:
-                out[holes] = np.nan
+            out[...] = counts
         else:
             info = np.iinfo(self.dtype)
-            out = np.clip(np.rint(counts), info.min, info.max).astype(self.dtype)
-            if self.dropout > 0:
-                out[holes] = 0
+            np.rint(counts, out=counts)
+            np.fmax(counts, info.min, out=counts)
+            np.fmin(counts, info.max, out=counts)
+            out[...] = counts
+
+    def _noise(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """This frame's window of the noise bank (counts, canonical layout; the level added when
+        the belt has one) and the same window of the bare-belt bank (None without a level)."""
+        cam = self.cam
+        n = cam.rows * cam.cols
+        if self._bank is None:
+            self._bank = self.rng.standard_normal(NOISE_BANK_FRAMES * n, dtype=np.float32)
+            self._bank *= np.float32(self.noise_m / cam.unit_m)
+            if self._level is not None:
+                self._bank += np.float32(self._level)
+                if self.dtype == np.float32:
+                    self._bare_bank = self._bank
+                else:
+                    self._bare_bank = np.empty(len(self._bank), dtype=self.dtype)
+                    self._as_delivered(self._bank.copy(), self._bare_bank)
+        o = int(self.rng.integers(0, len(self._bank) - n + 1))
+        bare = None if self._bare_bank is None else self._bare_bank[o:o + n].reshape(cam.rows, cam.cols)
+        return self._bank[o:o + n].reshape(cam.rows, cam.cols), bare
+
+    def render(self, pieces: Sequence[TruthPiece], encoder: int) -> np.ndarray:
+        """One raw frame at `encoder`: heights + belt plane + noise, in the camera's units, dtype, layout.
+
+        The bare belt everywhere, then over each piece's window the higher of what is there and
+        the piece's reading (rounding is monotone: the highest surface wins, as in heights())."""
+        cam = self.cam
+        noise, bare = self._noise() if self.noise_m > 0 else (None, None)
+        if noise is None:
+            if self._bare is None:
+                self._bare = np.empty((cam.rows, cam.cols), dtype=self.dtype)
+                self._as_delivered(self._plane_counts.copy(), self._bare)
+            bare = self._bare
+        if bare is not None:
+            out = bare.copy()
+        else:
+            out = np.empty((cam.rows, cam.cols), dtype=self.dtype)
+            self._as_delivered(self._plane_counts + noise, out)
+        f32 = self.dtype == np.float32
+        for win, counts in self._surfaces(pieces, encoder, 1.0 / cam.unit_m):
+            if noise is None or self._level is None:
+                counts += self._plane_counts[win]
+            if noise is not None:
+                counts += noise[win]
+            if f32:
+                np.fmax(out[win], counts, out=out[win])
+            else:
+                reading = np.empty(counts.shape, dtype=self.dtype)
+                self._as_delivered(counts, reading)
+                np.maximum(out[win], reading, out=out[win])
+        if self.dropout > 0:
+            holes = self.rng.random(out.shape) < self.dropout
+            out[holes] = np.nan if self.dtype.kind == "f" else 0
         return np.ascontiguousarray(cam.raw(out))
 
 
