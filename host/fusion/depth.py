@@ -7,12 +7,15 @@ larger `s`). Every belt row is taken from the first frame that saw it, so overla
 frames, abutting frames and frames at any rate all give one consistent mosaic, and a piece
 cut by a frame edge is measured whole once the frame with its upstream end has arrived.
 
-Segmentation of the rows not yet done: threshold above the belt plane, `ndimage.label`,
-`find_objects`; a blob still touching the newest row is carried to the next frame. For a
-complete blob: box from its pixel extent, height as a high percentile of its smoothed
-heights; only a blob large enough for two pieces is searched for several height peaks
+The cost of a frame is kept to what is on the belt: a frame is checked by its extremes and
+thresholded on its raw counts into the mosaic's material mask; blobs are found on 2x2 and
+8x8 blocks of the mask (`ndimage.label`), and heights are converted only in the blobs'
+boxes. A blob still touching the newest row is carried to the next frame. For a complete
+blob: box from its pixel extent, height as a high percentile of its smoothed heights; only
+a blob that is not ellipse-like (second moments) is searched for several height peaks
 (maxima at least `fusion.split_depth_m` above the saddle between them), and only a blob
-with several peaks is split, by a marker watershed (`ndimage.watershed_ift`) on height.
+with several peaks is split, by a marker watershed on height (skimage's flood) on block
+minima, refined at full resolution where two pieces meet.
 """
 from __future__ import annotations
 

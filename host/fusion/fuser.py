@@ -100,6 +100,8 @@ class Fuser:
         self._clock: int | None = None
         self._nir: list[_Nir] = []
         self._dep: list[DepthPiece] = []
+        self._first_nir = self._first_dep = np.inf  # the least pending s (nothing can ripen before it)
+        self._last_quiet: tuple | None = None  # the state of the last matching that decided nothing
 
     # -- input ------------------------------------------------------------------------
     def _error(self, message: str) -> None:
@@ -125,7 +127,9 @@ class Fuser:
             self.stats.nir_heartbeats += 1
         else:
             self.stats.nir += 1
-            self._nir.append(_Nir(det, enc, enc / self.ppm - det.x_m))
+            n = _Nir(det, enc, enc / self.ppm - det.x_m)
+            self._nir.append(n)
+            self._first_nir = min(self._first_nir, n.s_m)
         return self._decide()
 
     def feed_frame(self, frame: object, encoder: int, frame_id: Any = None) -> list[dict]:
@@ -149,6 +153,7 @@ class Fuser:
         self.stats.frames += 1
         self.stats.depth_pieces += len(pieces)
         self._dep.extend(pieces)
+        self._first_dep = min([self._first_dep] + [p.s_m for p in pieces])
         self._advance(enc)
         return self._decide()
 
@@ -162,6 +167,7 @@ class Fuser:
         pieces = self.segmenter.flush()
         self.stats.depth_pieces += len(pieces)
         self._dep.extend(pieces)
+        self._first_dep = min([self._first_dep] + [p.s_m for p in pieces])
         return self._decide(force=True)
 
     @property
@@ -170,6 +176,27 @@ class Fuser:
         return len(self._nir), len(self._dep)
 
     # -- decisions --------------------------------------------------------------------
+    def _quiet(self, ns: np.ndarray, ds: np.ndarray, masks: tuple[np.ndarray, ...]) -> bool:
+        """Would matching now decide nothing, as the last matching did? True when since then only
+        NIR detections were added, none of them ripe or with a depth piece within the gate (so
+        no candidate pair changed), and no item became ripe or late."""
+        q = self._last_quiet
+        if q is None or len(ds) != q[1] or len(ns) < q[0]:
+            return False
+        n0 = q[0]
+        n_late, d_late, n_ripe, d_ripe = masks
+        if (n_ripe[:n0].tobytes() != q[2] or n_late[:n0].tobytes() != q[3]
+                or d_ripe.tobytes() != q[4] or d_late.tobytes() != q[5]):
+            return False
+        if n_ripe[n0:].any():
+            return False
+        if len(ds) and len(ns) > n0:
+            dy = np.array([d.y_m for d in self._dep])
+            for n in self._nir[n0:]:
+                if (np.hypot(ds - n.s_m, dy - n.det.y_m) <= self.gate).any():
+                    return False
+        return True
+
     def _decide(self, force: bool = False) -> list[dict]:
         if (not self._nir and not self._dep) or (self._clock is None and not force):
             return []
@@ -177,6 +204,9 @@ class Fuser:
         s_depth = self.segmenter.frontier_s
         s_nir = now - self.nir_wait
         s_dead = now - self.decide_by
+        if not force and not (self._first_nir < max(s_dead, s_depth - self.gate)
+                              or self._first_dep < max(s_dead, s_nir - self.gate)):
+            return []  # nothing ripe or late (the test below, on the least pending positions)
         ns = np.array([n.s_m for n in self._nir])
         ds = np.array([d.s_m for d in self._dep])
         n_late = ns < s_dead
@@ -184,6 +214,9 @@ class Fuser:
         n_ripe = n_late | (ns + self.gate < s_depth) | force
         d_ripe = d_late | (ds + self.gate < s_nir) | force
         if not n_ripe.any() and not d_ripe.any():
+            return []
+        masks = (n_late, d_late, n_ripe, d_ripe)
+        if not force and self._quiet(ns, ds, masks):
             return []
         pairs = match(ns, np.array([n.det.y_m for n in self._nir]), np.array([n.det.a_m for n in self._nir]),
                       np.array([n.det.b_m for n in self._nir]),
@@ -212,10 +245,15 @@ class Fuser:
             done_d[j] = True
             self.stats.depth_only += 1
             self.depth_only.append(self._dep[j])
+        # nothing decided: remember the state, to skip matching again until something changes
+        self._last_quiet = None if done_n.any() or done_d.any() else (
+            len(ns), len(ds), n_ripe.tobytes(), n_late.tobytes(), d_ripe.tobytes(), d_late.tobytes())
         if done_n.any():
             self._nir = [n for n, d in zip(self._nir, done_n) if not d]
+            self._first_nir = min((n.s_m for n in self._nir), default=np.inf)
         if done_d.any():
             self._dep = [p for p, d in zip(self._dep, done_d) if not d]
+            self._first_dep = min((p.s_m for p in self._dep), default=np.inf)
         out.sort(key=lambda t: t[0])
         return [r for _, r in out]
 
