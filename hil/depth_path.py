@@ -1,8 +1,9 @@
 """The real fusion path in the loop (issue 5, item 4): the depth camera's frames are rendered from
 the pieces the feeder put on the belt (ellipsoids in their posture, by
-`host.fusion.render.DepthRenderer`, with pixel noise `vision.depth_noise_m`), the NIR camera's detections are JSON objects as the line's
-NIR camera sends them, and the host's `host.fusion.Fuser` matches them into the detections the
-planner takes.
+`host.fusion.render.DepthRenderer`, with pixel noise `vision.depth_noise_m`, as 16-bit counts of
+`depth_camera.unit_m`, the way a depth camera delivers them), the NIR camera's detections are JSON
+objects as the line's NIR camera sends them, and the host's `host.fusion.Fuser` matches them into
+the detections the planner takes.
 
 The depth camera is triggered by the encoder once per view length (its rows tile the belt) and
 each frame reaches the host `vision.depth_latency_s` after capture; the NIR detections arrive as
@@ -32,7 +33,8 @@ class DepthPath:
         self.cam = DepthCamera.from_config(cfg)
         self.ppm = cfg.encoder.pulses_per_m
         # the renderer's pixel noise is a fresh window of a bank drawn once per run
-        self.renderer = DepthRenderer(cfg, noise_m=cfg.vision.depth_noise_m, seed=int(rng.integers(2 ** 63)))
+        self.renderer = DepthRenderer(cfg, noise_m=cfg.vision.depth_noise_m, seed=int(rng.integers(2 ** 63)),
+                                      dtype=np.uint16)
         self.errors: list[str] = []
         self.fuser = Fuser(cfg, on_error=self.errors.append)
         w = cfg.belt.lane_width_m
@@ -46,6 +48,10 @@ class DepthPath:
         self.lo, self.hi = self.cam.upstream_edge_m, self.cam.upstream_edge_m + self.cam.length_m
         self.reach = float(np.max(np.maximum(pieces.a_m, pieces.b_m), initial=0.0))
         self.frames = 0
+        # every piece's NIR line fields as Python values (made once, not per line)
+        self.nir_fields = list(zip(np.where(det.nir_gangue, "gangue", "coal").tolist(), det.nir_x_m.tolist(),
+                                   self.nir_y.tolist(), det.nir_a_m.tolist(), det.nir_b_m.tolist(),
+                                   pieces.lane.tolist()))
 
     def frame_arrivals(self, end_us: int, rng: np.random.Generator) -> list[tuple[int, int]]:
         """(arrival at the host µs, unwrapped encoder at capture) of every frame until `end_us`."""
@@ -64,18 +70,16 @@ class DepthPath:
         s = self.pieces.s_cam_m  # sorted
         lo = np.searchsorted(s, travel - self.hi - self.reach, "left")
         hi = np.searchsorted(s, travel - self.lo + self.reach, "right")
-        frame = self.renderer.render(self.truth[lo:hi], encoder)
+        frame = self.renderer.render(self.truth[lo:hi], encoder, reuse=True)  # (the fuser keeps no frame)
         self.frames += 1
         return self.fuser.feed_frame(frame, int(wrap_int32(encoder)), frame_id=self.frames)
 
     def feed_nir(self, idx: np.ndarray) -> list[dict]:
         """The NIR camera's detections of pieces `idx` (one frame of the NIR camera)."""
-        d, p = self.det, self.pieces
-        enc = wrap_int32(d.encoder[idx])
+        fields = self.nir_fields
         out: list[dict] = []
-        for k, i in enumerate(idx.tolist()):
-            out += self.fuser.feed_nir({
-                "id": i, "encoder": int(enc[k]), "class": "gangue" if d.nir_gangue[i] else "coal",
-                "x_m": float(d.nir_x_m[i]), "y_m": float(self.nir_y[i]), "a_m": float(d.nir_a_m[i]),
-                "b_m": float(d.nir_b_m[i]), "lane": int(p.lane[i])})
+        for i, enc in zip(idx.tolist(), wrap_int32(self.det.encoder[idx]).tolist()):
+            cls, x, y, a, b, lane = fields[i]
+            out += self.fuser.feed_nir({"id": i, "encoder": enc, "class": cls, "x_m": x, "y_m": y,
+                                        "a_m": a, "b_m": b, "lane": lane})
         return out

@@ -95,6 +95,7 @@ class DepthRenderer:
         self._bank: np.ndarray | None = None  # noise (+ the level, when there is one), counts
         self._bare_bank: np.ndarray | None = None  # level + noise as delivered
         self._bare: np.ndarray | None = None  # the noise-free bare belt as delivered
+        self._drawn: list[tuple[np.ndarray, np.ndarray]] = []  # (window, what it held) drawn in place
 
     # -- drawing ------------------------------------------------------------------------
     def _surfaces(self, pieces: Sequence[TruthPiece], encoder: int, scale: float
@@ -158,28 +159,34 @@ class DepthRenderer:
             self._bank *= np.float32(self.noise_m / cam.unit_m)
             if self._level is not None:
                 self._bank += np.float32(self._level)
-                if self.dtype == np.float32:
-                    self._bare_bank = self._bank
-                else:
-                    self._bare_bank = np.empty(len(self._bank), dtype=self.dtype)
-                    self._as_delivered(self._bank.copy(), self._bare_bank)
+                self._bare_bank = np.empty(len(self._bank), dtype=self.dtype)  # (drawn into: not the bank)
+                self._as_delivered(self._bank.copy(), self._bare_bank)
         o = int(self.rng.integers(0, len(self._bank) - n + 1))
         bare = None if self._bare_bank is None else self._bare_bank[o:o + n].reshape(cam.rows, cam.cols)
         return self._bank[o:o + n].reshape(cam.rows, cam.cols), bare
 
-    def render(self, pieces: Sequence[TruthPiece], encoder: int) -> np.ndarray:
+    def render(self, pieces: Sequence[TruthPiece], encoder: int, reuse: bool = False) -> np.ndarray:
         """One raw frame at `encoder`: heights + belt plane + noise, in the camera's units, dtype, layout.
 
         The bare belt everywhere, then over each piece's window the higher of what is there and
-        the piece's reading (rounding is monotone: the highest surface wins, as in heights())."""
+        the piece's reading (rounding is monotone: the highest surface wins, as in heights()).
+        `reuse`: the frame is valid only until the next render (for a consumer that keeps no
+        frame, e.g. the Fuser): the pieces are drawn straight into the bare-belt bank, whose
+        windows are put back at the next render, instead of into a copy of the whole frame."""
         cam = self.cam
+        for view, saved in reversed(self._drawn):  # put back what the last frame drew in place
+            view[...] = saved
+        self._drawn = []
         noise, bare = self._noise() if self.noise_m > 0 else (None, None)
         if noise is None:
             if self._bare is None:
                 self._bare = np.empty((cam.rows, cam.cols), dtype=self.dtype)
                 self._as_delivered(self._plane_counts.copy(), self._bare)
             bare = self._bare
-        if bare is not None:
+        in_place = reuse and bare is not None and self.dropout == 0
+        if in_place:
+            out = bare
+        elif bare is not None:
             out = bare.copy()
         else:
             out = np.empty((cam.rows, cam.cols), dtype=self.dtype)
@@ -190,6 +197,8 @@ class DepthRenderer:
                 counts += self._plane_counts[win]
             if noise is not None:
                 counts += noise[win]
+            if in_place:
+                self._drawn.append((out[win], out[win].copy()))
             if f32:
                 np.fmax(out[win], counts, out=out[win])
             else:
