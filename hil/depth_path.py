@@ -49,7 +49,8 @@ class DepthPath:
         self.reach = float(np.max(np.maximum(pieces.a_m, pieces.b_m), initial=0.0))
         self.frames = 0
         # every piece's NIR line fields as Python values (made once, not per line)
-        self.nir_fields = list(zip(np.where(det.nir_gangue, "gangue", "coal").tolist(), det.nir_x_m.tolist(),
+        self.nir_fields = list(zip(wrap_int32(det.encoder).tolist(),
+                                   np.where(det.nir_gangue, "gangue", "coal").tolist(), det.nir_x_m.tolist(),
                                    self.nir_y.tolist(), det.nir_a_m.tolist(), det.nir_b_m.tolist(),
                                    pieces.lane.tolist()))
 
@@ -78,8 +79,8 @@ class DepthPath:
         """The NIR camera's detections of pieces `idx` (one frame of the NIR camera)."""
         fields = self.nir_fields
         out: list[dict] = []
-        for i, enc in zip(idx.tolist(), wrap_int32(self.det.encoder[idx]).tolist()):
-            cls, x, y, a, b, lane = fields[i]
+        for i in idx.tolist():
+            enc, cls, x, y, a, b, lane = fields[i]
             out += self.fuser.feed_nir({"id": i, "encoder": enc, "class": cls, "x_m": x, "y_m": y,
                                         "a_m": a, "b_m": b, "lane": lane})
         return out

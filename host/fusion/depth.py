@@ -19,6 +19,7 @@ minima, refined at full resolution where two pieces meet.
 """
 from __future__ import annotations
 
+from bisect import bisect_right
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -437,6 +438,7 @@ class DepthSegmenter:
         else:
             self._plane_lo, self._plane_hi = self._plane.min(), self._plane.max()
         self._raw_thr = _material_threshold(cam, self._plane)
+        self._thresholds: dict[np.dtype, np.ndarray] = {}
         cap = 3 * cam.rows + params.max_rows + 16
         self._buf = np.zeros((cap, cam.cols), dtype=np.float32)  # heights (valid under the mask)
         self._mbuf = np.zeros((cap + 8, -(-cam.cols // 8) * 8), dtype=bool)  # material (False-padded)
@@ -506,8 +508,8 @@ class DepthSegmenter:
         lim = np.float32(cam.max_height_m)
         lo, hi = rows.min(), rows.max()
         if (np.float32(lo) * u - self._plane_hi >= -lim) and (np.float32(hi) * u - self._plane_lo <= lim):
-            thr = self._raw_thr if self._raw_thr.ndim == 0 else self._raw_thr[:n_new][::-1]
-            np.greater_equal(rows[::-1], thr, out=mask)
+            thr = self._threshold_for(rows.dtype)
+            np.greater_equal(rows[::-1], thr if thr.ndim == 0 else thr[:n_new][::-1], out=mask)
             plane = self._plane
 
             def heights(k0: int, k1: int, c0: int, c1: int, out: np.ndarray) -> None:
@@ -526,6 +528,20 @@ class DepthSegmenter:
         def stored(k0: int, k1: int, c0: int, c1: int, out: np.ndarray) -> None:
             out[...] = z[k0 - k_lo:k1 - k_lo, c0:c1]
         return stored, n_bad
+
+    def _threshold_for(self, dtype: np.dtype) -> np.ndarray:
+        """The material threshold in a frame's own dtype where that is exact (integer counts:
+        the least material count; comparing in the frame's type is cheaper than in float)."""
+        thr = self._thresholds.get(dtype)
+        if thr is None:
+            thr = self._raw_thr
+            if dtype.kind in "ui":
+                info = np.iinfo(dtype)
+                least = np.ceil(thr.astype(np.float64))
+                if least.min() >= info.min and least.max() <= info.max:  # (else: compare in float)
+                    thr = least.astype(dtype)
+            self._thresholds[dtype] = thr
+        return thr
 
     def feed(self, frame: object, encoder: int, frame_no: int | None = None) -> list[DepthPiece]:
         """Add one frame (raw layout, encoder at capture, unwrapped) → the pieces it completes.
@@ -647,10 +663,10 @@ class DepthSegmenter:
         slab, _ = ndimage.label(strip, structure=_EIGHT)
         objs = ndimage.find_objects(slab)
         # (labels run in the strip's raster order, not group by group: a box's column says whose)
-        owner = np.searchsorted([x0 for *_, x0 in groups], [s[1].start for s in objs], side="right") - 1
+        starts = [x0 for *_, x0 in groups]
         parts_of: list[list[int]] = [[] for _ in groups]
-        for j, g in enumerate(owner.tolist()):
-            parts_of[g].append(j)
+        for j, s in enumerate(objs):
+            parts_of[bisect_right(starts, s[1].start) - 1].append(j)
         for (csl, sub, crowded, x0), js in zip(groups, parts_of):
             single = len(js) == 1
             for j in js:
