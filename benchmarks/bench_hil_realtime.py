@@ -9,7 +9,9 @@ Figures, each beside its baseline measured in this run:
   over the same short span; target >= 200x real time.
 - blow-onset error p50/p99/max (mm) over every blow of the hour; floor: belt speed x half a
   scan + one encoder count + belt speed x valve jitter; target p99 <= 1.5 mm.
-- where the wall time goes: the event loop, the plant's flights.
+- where the wall time goes: the event loop, the plant's flights; in the fusion-path hour, the
+  depth frames' rendering, their segmentation, the fuser's matching and decisions, the NIR lines
+  (CPU time per part and per frame; the budget is about 1 ms a frame for render + fuse).
 
     .venv/bin/python benchmarks/bench_hil_realtime.py [--hours 1] [--every-s 60] [--scenario paper]
 """
@@ -17,7 +19,10 @@ from __future__ import annotations
 
 import argparse
 import time
+from contextlib import contextmanager
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -26,6 +31,36 @@ from hil.cli import resolve_scenario  # noqa: E402
 from hil.harness import run  # noqa: E402
 from hil.metrics import metrics, onset_floor_mm  # noqa: E402
 from host.config import load_config  # noqa: E402
+
+
+@contextmanager
+def cpu_parts(parts: dict[str, list[float]]):
+    """Collect the CPU time of each call of the fusion path's parts (render, fuse = a frame into
+    the fuser, segment = the segmenter's share of it, match, nir = a NIR line into the fuser)."""
+    from host.fusion import fuser, render
+    from host.fusion.depth import DepthSegmenter
+
+    targets = [(render.DepthRenderer, "render", "render"), (fuser.Fuser, "feed_frame", "fuse"),
+               (DepthSegmenter, "feed", "segment"), (fuser, "match", "match"), (fuser.Fuser, "feed_nir", "nir")]
+    saved = []
+    for owner, name, key in targets:
+        real = getattr(owner, name)
+        times = parts.setdefault(key, [])
+
+        def timed(*a, _real=real, _times=times, **k):
+            t = time.process_time()
+            try:
+                return _real(*a, **k)
+            finally:
+                _times.append(time.process_time() - t)
+
+        saved.append((owner, name, real))
+        setattr(owner, name, timed)
+    try:
+        yield parts
+    finally:
+        for owner, name, real in saved:
+            setattr(owner, name, real)
 
 
 def main() -> None:
@@ -63,8 +98,10 @@ def main() -> None:
     long = run(cfg, args.scenario, progress=None)
     fly_direct = fly_wall[0]
     fused = None
+    parts: dict[str, list[float]] = {}
     if not args.no_fusion_hour:
-        fused = run(load_config(path, hours), args.scenario, progress=None)
+        with cpu_parts(parts):
+            fused = run(load_config(path, hours), args.scenario, progress=None)
     harness.plant.fly = real_fly
     m = metrics(long)
 
@@ -95,6 +132,14 @@ def main() -> None:
         print(f"  fusion-path hour: {fused.counters['fusion']['frames']} depth frames, "
               f"{fused.counters['fusion']['nir']} NIR lines; extra wall {fused.wall_s - long.wall_s:.2f} s; "
               f"performance {fm['sorting_performance']}, accuracy {fm['sorting_accuracy']}")
+        n_frames = max(len(parts["render"]), 1)
+        cpu = {k: sum(v) for k, v in parts.items()}
+        decide = cpu["fuse"] - cpu["segment"]
+        print(f"  fusion-path hour, CPU: render {cpu['render']:.2f} s, segmentation {cpu['segment']:.2f} s, "
+              f"decisions after a frame {decide:.2f} s, NIR lines in {cpu['nir']:.2f} s (matching, in the "
+              f"last two: {cpu['match']:.2f} s); per frame: render + fuse "
+              f"{(cpu['render'] + cpu['fuse']) / n_frames * 1e3:.2f} ms (budget ~1 ms), "
+              f"median {np.median(np.add(parts['render'], parts['fuse'])) * 1e3:.2f} ms")
     print(f"  direct-camera hour: pieces {m['pieces']}, gangue {m['gangue']}, blows {m['plans_executed']}, "
           f"performance {m['sorting_performance']}, accuracy {m['sorting_accuracy']}, late {m['late_plans']}")
     print()
