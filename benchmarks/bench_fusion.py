@@ -7,6 +7,8 @@ resolution labelling, one full-frame mask per object, np.percentile, and a dista
 watershed (skimage) on every blob with several distance peaks. One core (BLAS threads 1).
 Latency: time inside `Fuser.feed_frame` for a frame that completes pieces whose NIR lines
 have arrived (the usual set-up: NIR camera upstream), i.e. frame in → fused detections out.
+Rendering (the HIL's and the tests' synthetic frames): `DepthRenderer.render` beside a
+straightforward renderer (every piece in float64, fresh normals for every pixel of every frame).
 
     .venv/bin/python benchmarks/bench_fusion.py [--frames 60]
 """
@@ -74,6 +76,53 @@ def baseline_segment(cam: DepthCamera, frame: np.ndarray, min_px: int) -> int:
             np.percentile(z[m], 98)
             found += 1
     return found
+
+
+def baseline_render(cam: DepthCamera, pieces, encoder: int, rng: np.random.Generator, noise_m: float) -> np.ndarray:
+    """The straightforward renderer: each piece's ellipsoid top in float64 over its box, then
+    fresh noise for the whole frame, the belt level, rounding to 16-bit counts."""
+    z = np.zeros((cam.rows, cam.cols))
+    xs, ys = cam.row_x(), cam.col_y()
+    pa, pc = cam.pixel_along_m, cam.pixel_across_m
+    for p in pieces:
+        xc = p.x_at(encoder, cam.pulses_per_m)
+        i0 = max(int((xc - p.box_a_m / 2 - cam.upstream_edge_m) / pa), 0)
+        i1 = min(int((xc + p.box_a_m / 2 - cam.upstream_edge_m) / pa) + 2, cam.rows)
+        j0 = max(int((p.y_m - p.box_b_m / 2 - cam.across_origin_m) / pc), 0)
+        j1 = min(int((p.y_m + p.box_b_m / 2 - cam.across_origin_m) / pc) + 2, cam.cols)
+        if i0 >= i1 or j0 >= j1:
+            continue
+        dx = (xs[i0:i1] - xc)[:, None]
+        dy = (ys[j0:j1] - p.y_m)[None, :]
+        c, s = np.cos(p.yaw_rad), np.sin(p.yaw_rad)
+        q = 1 - ((dx * c + dy * s) / (p.a_m / 2)) ** 2 - ((-dx * s + dy * c) / (p.b_m / 2)) ** 2
+        top = np.where(q >= 0, p.h_m / 2 * (1 + np.sqrt(np.maximum(q, 0))), 0)
+        np.maximum(z[i0:i1, j0:j1], top, out=z[i0:i1, j0:j1])
+    z += rng.standard_normal(z.shape) * noise_m + cam.belt_level_m
+    return np.clip(np.rint(z / cam.unit_m), 0, 65535).astype(np.uint16)
+
+
+def render_rates(cfg, n_frames: int) -> tuple[float, float]:
+    """CPU ms per 640x480 frame with 20 pieces: DepthRenderer.render, the straightforward one."""
+    cam = DepthCamera.from_config(cfg)
+    ppm, length = cfg.encoder.pulses_per_m, cam.length_m
+    scenes = []
+    for k in range(n_frames):
+        e = int(round(k * length * ppm))
+        lo = cam.upstream_edge_m - e / ppm + 0.11
+        scenes.append((pack_pieces(cfg, 20, (lo, lo + length - 0.22), touching=0.3, seed=k), e))
+    r = DepthRenderer(cfg, noise_m=0.001, seed=0, dtype=np.uint16)
+    r.render(*scenes[0])  # (the noise bank is drawn once, on the first frame)
+    rng = np.random.default_rng(0)
+    ours, base = [], []
+    for ps, e in scenes:  # interleaved: both see the same machine load
+        t = time.process_time()
+        r.render(ps, e)
+        ours.append(time.process_time() - t)
+        t = time.process_time()
+        baseline_render(cam, ps, e, rng, 0.001)
+        base.append(time.process_time() - t)
+    return float(np.median(ours)) * 1e3, float(np.median(base)) * 1e3
 
 
 def rate(fn, frames, repeats: int = 3) -> tuple[float, float, float]:
@@ -154,6 +203,9 @@ def main() -> None:
     print(f"latency frame in -> fused detections out (30 fps, 1.4 m/s, 30 % touching, {emitted} detections "
           f"from {len(lat)} frames): p50 {np.percentile(lat, 50):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms, "
           f"max {lat.max():.2f} ms")
+    ours, base = render_rates(cfg, max(10, args.frames // 3))
+    print(f"render 640x480 uint16, 20 pieces (30 % touching), 1 mm noise: DepthRenderer {ours:.2f} ms/frame CPU, "
+          f"straightforward {base:.2f} ms ({base / ours:.1f}x)")
     print("target: >= 200 frames/s on one core; wall-clock figures, so a loaded machine reads slower")
 
 
