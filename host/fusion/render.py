@@ -191,7 +191,7 @@ class DepthRenderer:
         else:
             out = np.empty((cam.rows, cam.cols), dtype=self.dtype)
             self._as_delivered(self._plane_counts + noise, out)
-        f32 = self.dtype == np.float32
+        floats = self.dtype.kind == "f"
         for win, counts in self._surfaces(pieces, encoder, 1.0 / cam.unit_m):
             if noise is None or self._level is None:
                 counts += self._plane_counts[win]
@@ -199,8 +199,8 @@ class DepthRenderer:
                 counts += noise[win]
             if in_place:
                 self._drawn.append((out[win], out[win].copy()))
-            if f32:
-                np.fmax(out[win], counts, out=out[win])
+            if floats:  # (NaN off the piece: fmax keeps what is there)
+                np.fmax(out[win], counts, out=out[win], casting="unsafe")
             else:
                 reading = np.empty(counts.shape, dtype=self.dtype)
                 self._as_delivered(counts, reading)
