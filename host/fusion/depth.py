@@ -191,20 +191,15 @@ def _check_frame(cam: DepthCamera, frame: object) -> None:
 
 
 def frame_heights(cam: DepthCamera, frame: object, plane: np.ndarray | float,
-                  rows: slice = slice(None), out: np.ndarray | None = None,
-                  reverse: bool = False) -> tuple[np.ndarray, int]:
+                  rows: slice = slice(None), reverse: bool = False) -> tuple[np.ndarray, int]:
     """Heights above the belt plane (float32 m, canonical layout) of `rows` of a raw frame, and
     the number of invalid pixels (set to 0); FrameError when the frame is unusable.
-
-    `reverse`: the rows in reverse order (as the mosaic stores them). `out` (float32, the
-    rows' shape) receives the heights, e.g. the mosaic's own rows; it is overwritten even
-    when the frame is refused."""
+    `reverse`: the rows in reverse order (as the mosaic stores them)."""
     _check_frame(cam, frame)
     canon = cam.canonical(frame)[rows]
     if reverse:
         canon = canon[::-1]
-    z = np.empty(canon.shape, np.float32) if out is None else out
-    np.multiply(canon, np.float32(cam.unit_m), out=z, dtype=np.float32, casting="unsafe")
+    z = np.multiply(canon, np.float32(cam.unit_m), dtype=np.float32, casting="unsafe")
     if np.isscalar(plane):
         if plane:
             z -= np.float32(plane)
@@ -248,13 +243,10 @@ def _any_blocks(a: np.ndarray, k: int = 2) -> np.ndarray:
 
 
 def _pool2(a: np.ndarray, how: str) -> np.ndarray:
-    """2x2 blocks of `a`: "any", "all", "sum", "min" or "max" (odd edges padded with 0/False, inf for "min")."""
+    """2x2 blocks of `a`: "any", "sum", "min" or "max" (odd edges padded with 0/False, inf for "min")."""
     if how == "any":
         return _any_blocks(a, 2)
     a = _padded(a, 2, np.inf if how == "min" else 0)
-    if how == "all":
-        rows = a[0::2] & a[1::2]
-        return rows.view(np.uint16) == 0x0101
     if how == "min":
         rows = np.minimum(a[0::2], a[1::2])
         return np.minimum(rows[:, 0::2], rows[:, 1::2])
