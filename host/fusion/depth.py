@@ -878,13 +878,15 @@ class DepthSegmenter:
         ws = _up(wq, 4, m.shape)
         ws *= m
         if band_q.any():
-            band = _up(band_q, 4, m.shape) & m
-            ring = _up(_dilate8(band_q) & ~band_q, 4, m.shape) & m
-            ra, ca = ring.any(axis=1) | band.any(axis=1), ring.any(axis=0) | band.any(axis=0)
-            r0, r1 = int(ra.argmax()), len(ra) - int(ra[::-1].argmax())
-            c0, c1 = int(ca.argmax()), len(ca) - int(ca[::-1].argmax())
-            box = (slice(r0, r1), slice(c0, c1))
-            bb = band[box]
-            sub = _flood(-z[box], np.where(ring[box], ws[box], 0), bb | ring[box], cores=True)
-            ws[box][bb] = sub[bb]
+            near_q = _dilate8(band_q)  # band and ring, in blocks: their box, then pixels in it
+            qsl = ndimage.find_objects(near_q.view(np.uint8))[0]
+            box = (slice(4 * qsl[0].start, min(4 * qsl[0].stop, rows)),
+                   slice(4 * qsl[1].start, min(4 * qsl[1].stop, cols)))
+            shape = (box[0].stop - box[0].start, box[1].stop - box[1].start)
+            mb = m[box]
+            bb = _up(band_q[qsl], 4, shape) & mb
+            near = _up(near_q[qsl], 4, shape) & mb
+            wb = ws[box]
+            sub = _flood(-z[box], np.where(near & ~bb, wb, 0), near, cores=True)
+            wb[bb] = sub[bb]
         return ws, boxes
