@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 _FAR = 1e9
 
@@ -36,6 +34,24 @@ def candidate_pairs(s1: np.ndarray, y1: np.ndarray, s2: np.ndarray, y2: np.ndarr
     return ii[keep], jj[keep], d[keep]
 
 
+def _pair_groups(ii: list[int], jj: list[int], n: int) -> np.ndarray:
+    """For each candidate pair (ii[k], jj[k]) of nodes 0..n-1, a label of its connected group
+    (union-find: the few pairs of a pool cost far less than building a sparse graph)."""
+    parent = list(range(n))
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for a, b in zip(ii, jj):
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            parent[max(ra, rb)] = min(ra, rb)
+    return np.array([find(a) for a in ii])
+
+
 def match(s1: np.ndarray, y1: np.ndarray, a1: np.ndarray, b1: np.ndarray,
           s2: np.ndarray, y2: np.ndarray, a2: np.ndarray, b2: np.ndarray,
           gate_m: float, size_weight: float) -> list[tuple[int, int, float]]:
@@ -44,10 +60,7 @@ def match(s1: np.ndarray, y1: np.ndarray, a1: np.ndarray, b1: np.ndarray,
     if len(ii) == 0:
         return []
     cost = d + size_weight * (np.abs(a1[ii] - a2[jj]) + np.abs(b1[ii] - b2[jj]))
-    n1 = len(s1)
-    graph = coo_matrix((np.ones(len(ii)), (ii, n1 + jj)), shape=(n1 + len(s2),) * 2)
-    _, comp = connected_components(graph, directed=False)
-    pair_comp = comp[ii]
+    pair_comp = _pair_groups(ii.tolist(), (jj + len(s1)).tolist(), len(s1) + len(s2))
     out: list[tuple[int, int, float]] = []
     order = np.argsort(pair_comp, kind="stable")
     bounds = np.flatnonzero(np.diff(pair_comp[order])) + 1
