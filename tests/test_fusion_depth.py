@@ -214,3 +214,18 @@ def test_frame_heights_checks_invalid_share():
     z[:100] = np.nan
     with pytest.raises(FrameError, match="NaN or out-of-range"):
         frame_heights(CAM, z, 0.0)
+
+
+@pytest.mark.parametrize("dtype", [np.float16, np.float32, np.float64, np.uint16])
+def test_every_frame_dtype_renders_finite_readings_with_the_same_pieces(dtype):
+    """Regression: float16/float64 frames came out with NaN around the pieces."""
+    pieces = [centred(TruthPiece("p", "gangue", 0.0, 0.0, 0.10, 0.08, 0.05), 0, CAM.offset_m, 0.3),
+              centred(TruthPiece("q", "gangue", 0.0, 0.0, 0.14, 0.12, 0.07), 0, CAM.offset_m + 0.1, 0.8)]
+    frame = DepthRenderer(CFG, noise_m=0.001, seed=3, dtype=dtype).render(pieces, 0)
+    assert frame.dtype == np.dtype(dtype)
+    assert np.isfinite(frame.astype(np.float64)).all()
+    found, _ = one_frame(pieces, dtype=dtype, seed=3)
+    assert len(found) == 2
+    for d in found:
+        p = nearest(pieces, d, 0)
+        assert rel(d.h_m, p.h_m) < 0.05 and rel(d.a_m, p.a_m) < 0.08 and rel(d.b_m, p.b_m) < 0.08
