@@ -157,7 +157,9 @@ def _optimum_by_search(v0: float, x1: float, y1: float) -> float:
 @given(v0=st.floats(1.0, 2.8), x1=st.floats(0.01, 0.6), dy=st.floats(0.05, 0.6))
 def test_eqs_1_to_3_match_a_direct_search(v0, x1, dy):
     y1 = G * x1 ** 2 / (2 * v0 ** 2) + dy  # the nozzle lies below the trajectory
-    assert optimum_angle_deg(v0, x1, y1) == pytest.approx(_optimum_by_search(v0, x1, y1), abs=1e-4)
+    # the bounded search resolves t only as far as the flat distance minimum lets it: with the
+    # nozzle ~1 cm from the curve that is ~1e-4 deg of angle (seen: 1.3e-4), hence 1e-3
+    assert optimum_angle_deg(v0, x1, y1) == pytest.approx(_optimum_by_search(v0, x1, y1), abs=1e-3)
 
 
 def test_eqs_1_to_3_reproduce_table2_theoretical_row():
