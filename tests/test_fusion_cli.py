@@ -132,3 +132,11 @@ def test_usage_and_config_errors_are_one_line_exit_2(tmp_path):
         assert len(lines) == 1 and lines[0].startswith("flexsort: "), lines
     res = flexsort("fuse", "--help")
     assert res.returncode == 0 and b"--frames" in res.stdout and b"flexsort plan" in res.stdout
+
+
+@pytest.mark.parametrize("wait", ["-1", "nan", "inf", "soon"])
+def test_a_bad_sync_wait_is_a_usage_error(tmp_path, wait):
+    nir, frames = write_scene(tmp_path)
+    proc = flexsort("fuse", "--nir", str(nir), "--frames", str(frames), "--sync-wait", wait)
+    assert proc.returncode == 2 and b"--sync-wait" in proc.stderr and b"Traceback" not in proc.stderr
+    assert proc.stdout == b""

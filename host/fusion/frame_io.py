@@ -180,6 +180,17 @@ LISTEN = "tcp://"
 SYNC_WAIT_S = 0.05
 
 
+def _seconds(text: str) -> float:
+    """An argparse type: a finite number of seconds >= 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not (v >= 0 and v != float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a number of seconds >= 0 (got {text!r})")
+    return v
+
+
 def add_camera_args(p: argparse.ArgumentParser, required: bool) -> None:
     """`--nir`, `--frames` and `--sync-wait`."""
     p.add_argument("--nir", required=required, metavar="FILE|-|tcp://HOST:PORT",
@@ -188,7 +199,7 @@ def add_camera_args(p: argparse.ArgumentParser, required: bool) -> None:
     p.add_argument("--frames", required=required, metavar="DIR|FILE|-|tcp://HOST:PORT",
                    help="depth frames: a folder of .npy/.png frames, a frame stream file, - for a frame stream on "
                         "stdin, or tcp://HOST:PORT to listen there for frame-stream connections")
-    p.add_argument("--sync-wait", type=float, default=SYNC_WAIT_S, metavar="S",
+    p.add_argument("--sync-wait", type=_seconds, default=SYNC_WAIT_S, metavar="S",
                    help="the two inputs are fused in encoder order: a file waits for the other input as long as it "
                         "takes; a live stream (pipe, TCP) waits at most S seconds for a quiet one "
                         f"(default {SYNC_WAIT_S})")
