@@ -123,16 +123,6 @@ class FunctionBlock:
         self._pack, self._state_offset = c.plc_state.pack_into, c.plc_state_offset
         self._n_slots = layout.pending_capacity
 
-    # --- introspection ----------------------------------------------------------------------
-    @property
-    def pending_count(self) -> int:
-        """Pending-table slots in use (waiting or blowing)."""
-        return self.layout.pending_capacity - len(self._free)
-
-    @property
-    def active_count(self) -> int:
-        return len(self._active)
-
     def next_event_us(self, pulses_per_s: float) -> int | None:
         """The earliest clock value (same base as `now_us`) at which a scan would open, close,
         skip, take or trip something, assuming the encoder advances at `pulses_per_s` from the
