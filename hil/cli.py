@@ -8,7 +8,8 @@ import math
 import sys
 from pathlib import Path
 
-from host.cli import UsageError, add_config_args
+from foundation.errors import UsageError
+from host.cli import add_config_args
 from host.config import REPO_CONFIG, Config, load_config
 from host.model import G
 

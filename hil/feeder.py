@@ -14,7 +14,8 @@ from dataclasses import dataclass, fields
 import numpy as np
 from scipy.special import ndtr, ndtri
 
-from host.config import Config, ConfigError
+from foundation.errors import ConfigError
+from host.config import Config
 from host.model import FLAT, OBLATE, VERTICAL
 
 

@@ -28,8 +28,9 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
 from fmpy.logging import addLoggerProxy
 from fmpy.model_description import ModelDescription
 
-from host.cli import UsageError
-from host.config import Config, ConfigError
+from foundation.errors import UsageError
+from foundation.errors import ConfigError
+from host.config import Config
 
 BUNDLED = Path(__file__).resolve().parent / "fmu"
 KEY = "plant.fmu_path"

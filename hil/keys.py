@@ -2,7 +2,8 @@
 [plant], [bins]. The planner never reads [plant], [valves] or [bins]: they are the truth."""
 from __future__ import annotations
 
-from host.config import Config, ConfigError, Key, fraction, non_negative, one_of, positive, validator
+from foundation.errors import ConfigError
+from host.config import Config, Key, fraction, non_negative, one_of, positive, validator
 
 STRATEGIES = ("nir-fixed", "depth-fixed", "flexible")
 

@@ -19,7 +19,7 @@ from fmpy.fmi1 import FMICallException
 from hil.fmu_load import INPUTS, OUTPUTS, PARAMETERS, load
 from hil.plant import Array, Flight, drag_factor, jet_force, jets, landed_x
 from hil.valves import Blows
-from host.cli import UsageError
+from foundation.errors import UsageError
 from host.config import Config
 from host.model import G
 

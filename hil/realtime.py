@@ -19,7 +19,7 @@ from hil.belt import US
 from hil.harness import Run, advance, deliver, finish, prepare
 from hil.host import Host
 from hil.valves import ValveBank
-from host.cli import UsageError
+from foundation.errors import UsageError
 from host.config import Config
 from host.download import DownloadError, Downloader
 from host.transport import open_transport

@@ -6,7 +6,8 @@ import importlib
 import sys
 from typing import Sequence
 
-from host.config import Config, ConfigError, load_config
+from foundation.errors import ConfigError, UsageError
+from host.config import Config, load_config
 
 # Subcommand modules, in --help order; each has register(subparsers).
 COMMAND_MODULES = [
@@ -19,10 +20,6 @@ COMMAND_MODULES = [
     "host.commands.serve",
     "hil.cli",
 ]
-
-
-class UsageError(Exception):
-    """A user error other than config: printed as one line, exit 2."""
 
 
 def add_config_args(p: argparse.ArgumentParser) -> None:

@@ -14,12 +14,10 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any, Callable, Iterable
 
+from foundation.errors import ConfigError
+
 REPO_CONFIG = Path(__file__).resolve().parents[1] / "config"
 DEFAULT_CONFIG = REPO_CONFIG / "line.toml"
-
-
-class ConfigError(ValueError):
-    """A bad configuration file, key or value; the message names the key."""
 
 
 Check = Callable[[Any], "str | None"]

@@ -33,7 +33,7 @@ _NONE = object()  # no item waiting
 def open_input(path: str, command: str, what: str = "") -> IO[bytes]:
     """`path` opened for reading bytes ("-": stdin); a UsageError naming `command` (and `what`
     the input is) when it cannot be."""
-    from host.cli import UsageError
+    from foundation.errors import UsageError
 
     if path == "-":
         return sys.stdin.buffer
@@ -45,7 +45,7 @@ def open_input(path: str, command: str, what: str = "") -> IO[bytes]:
 
 def listen_address(text: str, where: str, example: str = "127.0.0.1:5555") -> tuple[str, int]:
     """(host, port) of "HOST:PORT" (no host: 127.0.0.1); a UsageError starting with `where`."""
-    from host.cli import UsageError
+    from foundation.errors import UsageError
 
     host, sep, port = text.rpartition(":")
     if not sep or not port.isdigit() or int(port) > 65535:

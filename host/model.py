@@ -12,7 +12,8 @@ import math
 
 import numpy as np
 
-from host.config import Config, ConfigError, validator
+from foundation.errors import ConfigError
+from host.config import Config, validator
 
 G = 9.80665  # m/s²
 

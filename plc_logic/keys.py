@@ -2,7 +2,8 @@
 and how the host talks to the PLC."""
 from __future__ import annotations
 
-from host.config import Config, ConfigError, Key, positive, validator
+from foundation.errors import ConfigError
+from host.config import Config, Key, positive, validator
 
 
 def _between(lo: int, hi: int):

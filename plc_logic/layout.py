@@ -19,7 +19,8 @@ import zlib
 from dataclasses import dataclass, field
 from typing import Any
 
-from host.config import Config, ConfigError
+from foundation.errors import ConfigError
+from host.config import Config
 
 MAGIC = 0x46534F52  # "FSOR"
 VERSION = 1

@@ -7,7 +7,8 @@ import tomllib
 import pytest
 
 from flexsort_cli import ROOT, assert_user_error, flexsort, flexsort_here
-from host.config import DEFAULT_CONFIG, ConfigError, LINE_KEYS, load_config
+from foundation.errors import ConfigError
+from host.config import DEFAULT_CONFIG, LINE_KEYS, load_config
 
 DESIGN_KEYS = {
     "belt": ["speed_mps", "lanes"],

@@ -171,7 +171,7 @@ def test_default_deadline_follows_the_depth_view_and_the_discharge():
     upstream = CFG.with_values({"depth_camera.offset_m": -0.6})
     assert decide_by_m(upstream) == pytest.approx(0.15 + 0.04 + 0.2)
     assert decide_by_m(CFG.with_values({"fusion.decide_by_m": 1.3})) == 1.3
-    from host.config import ConfigError
+    from foundation.errors import ConfigError
 
     for bad in ({"fusion.decide_by_m": 1.6}, {"fusion.decide_by_m": 0.9}, {"fusion.decide_by_m": 0.1}):
         with pytest.raises(ConfigError, match="fusion"):

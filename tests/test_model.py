@@ -31,7 +31,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import minimize_scalar
 
-from host.config import ConfigError, load_config
+from foundation.errors import ConfigError
+from host.config import load_config
 from host.model import (FLAT, OBLATE, VERTICAL, G, Model, blow_angle_deg, mass, optimum_angle_deg,
                         port_force, posture)
 

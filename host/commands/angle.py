@@ -5,8 +5,10 @@ import argparse
 import json
 import math
 
-from host.cli import UsageError, add_config_args, config_from_args
-from host.config import Config, ConfigError
+from foundation.errors import UsageError
+from host.cli import add_config_args, config_from_args
+from foundation.errors import ConfigError
+from host.config import Config
 from host.model import blow_angle_deg, optimum_angle_deg
 
 

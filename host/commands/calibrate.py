@@ -6,8 +6,9 @@ import json
 from pathlib import Path
 
 from host.calibrate import TRIAL_COLUMNS, CalibrationError, fit_angles, fit_trials, write_section
-from host.cli import UsageError
-from host.config import ConfigError, load_config
+from foundation.errors import UsageError
+from foundation.errors import ConfigError
+from host.config import load_config
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -9,7 +9,8 @@ import threading
 from pathlib import Path
 from typing import Any, Callable
 
-from host.cli import UsageError, add_config_args, config_from_args
+from foundation.errors import UsageError
+from host.cli import add_config_args, config_from_args
 from host.config import Config
 from host.download import Downloader, DownloadError, PlanLines, record_json
 from host.line_feed import LineFeed, open_input

@@ -10,7 +10,8 @@ import sys
 import time
 from typing import Any, Callable
 
-from host.cli import UsageError, add_config_args, config_from_args
+from foundation.errors import UsageError
+from host.cli import add_config_args, config_from_args
 from host.commands.plc import URLS, note
 from host.config import Config
 from host.download import Downloader, DownloadError, PlanLines, record_json

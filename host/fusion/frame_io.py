@@ -260,7 +260,7 @@ class CameraFeed:
 
     def open(self, nir: str, frames: str, command: str) -> list[str]:
         """Open both inputs (a UsageError naming what is wrong); a note per TCP listener."""
-        from host.cli import UsageError
+        from foundation.errors import UsageError
 
         if nir == "-" and frames == "-":
             raise UsageError(f"{command}: --nir and --frames cannot both be stdin")

@@ -6,7 +6,8 @@ columns across (see `transpose`, `flip_along`, `flip_across` for other mountings
 """
 from __future__ import annotations
 
-from host.config import Config, ConfigError, Key, fraction, non_negative, one_of, positive, validator
+from foundation.errors import ConfigError
+from host.config import Config, Key, fraction, non_negative, one_of, positive, validator
 
 POLICIES = ("nir-authoritative", "both-agree")
 
