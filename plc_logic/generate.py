@@ -34,7 +34,8 @@ def constants(layout: Layout) -> dict[str, str]:
         "PEND_CAP": str(layout.pending_capacity), "PEND_MAX": str(layout.pending_capacity - 1),
         "F_WATCHDOG": f"16#{FLAG['watchdog']:04X}", "F_CLAMPED": f"16#{FLAG['clamped']:04X}",
         "F_LATE": f"16#{FLAG['late'] | nf:04X}", "F_SKIP": f"16#{FLAG['watchdog'] | nf:04X}",
-        "F_INVALID": f"16#{FLAG['invalid'] | nf:04X}",
+        "F_INVALID": f"16#{FLAG['invalid'] | nf:04X}", "F_RESTART": f"16#{FLAG['restart']:04X}",
+        "F_RESTART_SKIP": f"16#{FLAG['restart'] | nf:04X}",
         "S_TRIPPED": f"16#{STATUS_BIT['tripped']:04X}", "S_PENDING_FULL": f"16#{STATUS_BIT['pending_full']:04X}",
         "S_RING_ERROR": f"16#{STATUS_BIT['ring_error']:04X}",
     }
@@ -51,7 +52,7 @@ class _Lang:
     def __init__(self, layout: Layout):
         self.layout = layout
         self.arrays = {"ring": (layout.ring, PLAN_ENTRY), "log": (layout.fire_log, FIRE_RECORD),
-                       "valves": (layout.valves, None)}
+                       "slot": (layout.pending_table, SLOT), "valves": (layout.valves, None)}
 
     def resolve(self, name: str, index: str | None, member: str | None):
         """(byte offset expression parts, S7 type, symbolic name) of a reference."""
@@ -89,7 +90,7 @@ class _SCL(_Lang):
         name, index, member = m.group(1), m.group(2), m.group(3)
         if index is None:
             return f'"{DB}".{camel(name)}'
-        arr = {"ring": "Ring", "log": "FireLog", "valves": "Valves"}[name]
+        arr = {"ring": "Ring", "log": "FireLog", "slot": "PendingTable", "valves": "Valves"}[name]
         return f'"{DB}".{arr}[{index}]' + (f".{camel(member)}" if member else "")
 
     def read(self, m: re.Match) -> str:
@@ -102,21 +103,44 @@ class _SCL(_Lang):
         return f'{indent}"{LOG}"({args});'
 
 
+# ST names of the arrays and of their element fields (README "Named offsets in the ST").
+ST_ARRAY = {"ring": ("FS_PLAN_RING", "FS_ENTRY_"), "log": ("FS_FIRE_LOG", "FS_REC_"),
+            "slot": ("FS_PENDING_TABLE", "FS_SLOT_"), "valves": ("FS_VALVES", "")}
+
+
+def st_constants(layout: Layout) -> list[tuple[str, int, str]]:
+    """(name, register offset, doc) of every field of the layout, as the ST names them."""
+    out = [(f"FS_{f.name.upper()}", f.offset // 2, f"{f.type} {f.owner}: {f.doc}") for f in layout.header]
+    for key, (array, struct) in _Lang(layout).arrays.items():
+        name, member = ST_ARRAY[key]
+        out.append((name, array.offset // 2, f"{array.name}[0], {array.count} x {array.stride // 2} registers"))
+        out.append((f"{name}_STRIDE", array.stride // 2, f"registers per {array.name} element"))
+        if struct is not None:
+            out += [(f"{member}{f.name.upper()}", f.offset // 2, f"{f.type}: {f.doc}") for f in struct.fields]
+    return out
+
+
 class _ST(_Lang):
     def locals(self, text: str) -> str:
         return re.sub(r"(?<![0-9])#(?=[A-Za-z_])", "", text)
 
     def word(self, m: re.Match) -> tuple[str, str]:
-        base, index, stride, type_name, _ = self.resolve(m.group(1), m.group(2), m.group(3))
+        """(register expression in named offsets, S7 type) of a reference."""
+        name, index, member = m.group(1), m.group(2), m.group(3)
         if index is None:
-            return str(base // 2), type_name
-        return f"{base // 2} + {index} * {stride // 2}", type_name
+            return f"FS_{name.upper()}", self.layout.field(name).type
+        array, struct = self.arrays[name]
+        base, prefix = ST_ARRAY[name]
+        w = f"{base} + {index} * {base}_STRIDE"
+        if struct is None:
+            return w, array.element
+        return f"{w} + {prefix}{member.upper()}", struct.field(member).type
 
     def read(self, m: re.Match) -> str:
         w, t = self.word(m)
         if s7_size(t) == 2:
             return f"Regs[{w}]" if t == "WORD" else f"WORD_TO_{t}(Regs[{w}])"
-        get = f"FS_Get32(W := {w}, Regs := Regs)"
+        get = f"FS_DW(Regs[{w}], Regs[{w} + 1])"
         return get if t == "DWORD" else f"DWORD_TO_{t}({get})"
 
     def write(self, m: re.Match, value: str) -> str:
@@ -124,18 +148,20 @@ class _ST(_Lang):
         if s7_size(t) == 2:
             return f"Regs[{w}] := {value};" if t == "WORD" else f"Regs[{w}] := {t}_TO_WORD({value});"
         v = value if t == "DWORD" else f"{t}_TO_DWORD({value})"
-        return f"FS_Put32(W := {w}, V := {v}, Regs := Regs);"
+        return (f"#dw := {v}; Regs[{w}] := DWORD_TO_WORD(SHR(#dw, 16)); "
+                f"Regs[{w} + 1] := DWORD_TO_WORD(#dw AND 16#FFFF);")
 
     def call(self, indent: str, args: str) -> str:
-        return f"{indent}{LOG}({args}, Regs := Regs);"
+        return f"{indent}ok := {LOG}({args}, Regs := Regs);"
 
 
-def _decl(rows, indent: str = "    ") -> str:
+def _decl(rows, indent: str = "    ", st: bool = False) -> str:
     lines = []
     for name, type_name, *rest in rows:
         doc = rest[0] if rest else ""
         init = f" := {rest[1]}" if len(rest) > 1 and rest[1] is not None else ""
-        lines.append(f"{indent}{name} : {type_name}{init};" + (f" // {doc}" if doc else ""))
+        note = (f" (* {doc} *)" if st else f" // {doc}") if doc else ""
+        lines.append(f"{indent}{name} : {type_name}{init};{note}")
     return "\n".join(lines)
 
 
@@ -148,7 +174,7 @@ def _indent(text: str, n: int) -> str:
     return "".join(pad + line + "\n" if line else "\n" for line in text.splitlines())
 
 
-def _header_comment(layout: Layout, lang: str, prefix: str) -> str:
+def _header_comment(layout: Layout, lang: str) -> str:
     lines = [
         f"flexsort PLC interface, generated by plc_logic.generate: do not edit. Layout version {VERSION},",
         f"hash 16#{layout.layout_hash:08X}, {layout.size} bytes, big-endian; `flexsort plc layout --json`",
@@ -161,35 +187,51 @@ def _header_comment(layout: Layout, lang: str, prefix: str) -> str:
             "(plc.db_number) and keep it standard access (not optimized). Call \"FS_Sorter\" once per",
             "cycle (OB1 or a cyclic OB at plc.scan_s) with Encoder from the high-speed counter and NowUs",
             "from a microsecond clock; wire Valves[k] (bit j = port j of lane k) to the outputs.",
+            f'Keep "{DB}" retentive across a restart: it holds the pending table (README "Restart semantics").',
         ]
     else:
         lines += [
-            "Regs is the Modbus holding-register image (register base + k = Regs[k], high byte first),",
-            "e.g. the register array of the Modbus TCP/RTU server of the runtime. Call FS_Sorter once",
-            "per cycle with Encoder from the high-speed counter and NowUs from a microsecond clock;",
-            "wire Valves[k] (bit j = port j of lane k) to the outputs.",
+            "IEC 61131-3 edition 2 (compiles with matiec's iec2c). Regs is the Modbus holding-register",
+            "image (register base + k = Regs[k], high byte first), e.g. the register array of the Modbus",
+            "TCP/RTU server of the runtime; FS_* constants name every field's register offset. Call",
+            "FS_Sorter once per cycle with Encoder from the high-speed counter and NowUs from a",
+            "microsecond clock; wire Valves[k] (bit j = port j of lane k) to the outputs.",
         ]
-    return "".join(f"{prefix}{line}\n" for line in lines)
+    if lang == "scl":
+        return "".join(f"// {line}\n" for line in lines)
+    return "(*\n" + "".join(f"   {line}\n" for line in lines) + "*)\n"
+
+
+def _scl_offset_note(offset: int, doc: str) -> str:
+    return f"+{offset} {doc}"
 
 
 def scl(layout: Layout, params: FBParams) -> str:
-    """The TIA Portal external source: UDTs, the standard-access global DB, the log FC, the FB."""
+    """The TIA Portal external source: UDTs, the standard-access global DB, the log FC, the FB.
+    Every field is accessed by its symbol; each declaration's comment gives its byte offset."""
     consts = constants(layout)
     lang = _SCL(layout)
-    out = [_header_comment(layout, "scl", "// ")]
+    out = [_header_comment(layout, "scl")]
     for s in (PLAN_ENTRY, FIRE_RECORD, SLOT):
+        rows = [(camel(f.name), f.type, _scl_offset_note(f.offset, f.doc)) for f in s.fields]
         out.append(f'TYPE "{UDT[s.name]}"\nVERSION : 0.1\n   STRUCT\n'
-                   f'{_decl(_struct_rows(s), "      ")}\n   END_STRUCT;\n\nEND_TYPE\n\n')
+                   f'{_decl(rows, "      ")}\n   END_STRUCT;\n\nEND_TYPE\n\n')
     ident = layout.identity()
     rows = []
     for f in layout.header:
         v = ident.get(f.name)
         init = None if v is None else (f"16#{v:08X}" if f.type == "DWORD" else str(v))
-        rows.append((camel(f.name), f.type, f"{f.owner}: {f.doc}", init))
-    rows += [("Valves", f"Array[0..{layout.lanes - 1}] of DWORD", "plc: valve outputs per lane"),
-             ("Ring", f'Array[0..{layout.ring_capacity - 1}] of "{UDT[PLAN_ENTRY.name]}"', "host: plan ring"),
-             ("FireLog", f'Array[0..{layout.fire_log_capacity - 1}] of "{UDT[FIRE_RECORD.name]}"', "plc: fire log")]
-    out.append(f'DATA_BLOCK "{DB}"\n{{ S7_Optimized_Access := \'FALSE\' }}\nVERSION : 0.1\nNON_RETAIN\n'
+        rows.append((camel(f.name), f.type, _scl_offset_note(f.offset, f"{f.owner}: {f.doc}"), init))
+    lay = layout
+    rows += [("Valves", f"Array[0..{lay.lanes - 1}] of DWORD",
+              _scl_offset_note(lay.valves.offset, "plc: valve outputs per lane")),
+             ("Ring", f'Array[0..{lay.ring_capacity - 1}] of "{UDT[PLAN_ENTRY.name]}"',
+              _scl_offset_note(lay.ring.offset, "host: plan ring")),
+             ("FireLog", f'Array[0..{lay.fire_log_capacity - 1}] of "{UDT[FIRE_RECORD.name]}"',
+              _scl_offset_note(lay.fire_log.offset, "plc: fire log")),
+             ("PendingTable", f'Array[0..{lay.pending_capacity - 1}] of "{UDT[SLOT.name]}"',
+              _scl_offset_note(lay.pending_table.offset, "plc: the FB's pending table"))]
+    out.append(f'DATA_BLOCK "{DB}"\n{{ S7_Optimized_Access := \'FALSE\' }}\nVERSION : 0.1\n'
                f'   STRUCT\n{_decl(rows, "      ")}\n   END_STRUCT;\n\nBEGIN\n\nEND_DATA_BLOCK\n\n')
     body = Template(T.LOG_BODY).substitute(consts)
     out.append(f'FUNCTION "{LOG}" : Void\n{{ S7_Optimized_Access := \'TRUE\' }}\nVERSION : 0.1\n'
@@ -200,49 +242,61 @@ def scl(layout: Layout, params: FBParams) -> str:
     return "".join(out)
 
 
+def _used(text: str, table: list[tuple[str, int, str]]) -> list[tuple[str, int, str]]:
+    names = set(re.findall(r"\bFS_[A-Z0-9_]+\b", text))
+    return [row for row in table if row[0] in names]
+
+
+def _st_constants(rows: list[tuple[str, int, str]]) -> str:
+    return ("VAR CONSTANT (* register offsets of the layout's fields *)\n"
+            + _decl([(n, "DINT", doc, v) for n, v, doc in rows], st=True) + "\nEND_VAR\n")
+
+
 def _fb(layout: Layout, params: FBParams, consts: dict[str, str], lang: _Lang, scl: bool) -> str:
     ind = "      " if scl else "    "
     inputs = [(n, t, doc, None if attr is None else getattr(params, attr)) for n, t, doc, attr in T.FB_INPUTS]
-    arr = "Array[0..{}] of {}" if scl else "ARRAY[0..{}] OF {}"
-    slot = f'"{UDT[SLOT.name]}"' if scl else UDT[SLOT.name]
-    statics = list(T.FB_STATICS) + [("Slot", arr.format(layout.pending_capacity - 1, slot), "pending table")]
-    outputs = [("Valves", arr.format(layout.lanes - 1, "DWORD"), "valve outputs, bit j = port j of lane k"),
+    valves = f"Array[0..{layout.lanes - 1}] of DWORD" if scl else ST_VALVES
+    outputs = [("Valves", valves, "valve outputs, bit j = port j of lane k"),
                ("Tripped", "BOOL", "watchdog tripped: all valves held off")]
     body = lang.translate(Template(T.FB_BODY).substitute(consts))
     head = f'FUNCTION_BLOCK "{FB}"\n{{ S7_Optimized_Access := \'TRUE\' }}\nVERSION : 0.1\n' if scl \
         else f"FUNCTION_BLOCK {FB}\n"
     sec = "   " if scl else ""
-    parts = [head, f"{sec}VAR_INPUT\n{_decl(inputs, ind)}\n{sec}END_VAR\n"]
+    temps = list(T.FB_TEMPS) + ([] if scl else [("dw", "DWORD"), ("ok", "BOOL")])
+    parts = [head, f"{sec}VAR_INPUT\n{_decl(inputs, ind, not scl)}\n{sec}END_VAR\n"]
     if not scl:
-        parts.append(f"VAR_IN_OUT\n{ind}Regs : ARRAY[0..{(layout.size + 1) // 2 - 1}] OF WORD; "
-                     f"// the data block as registers\nEND_VAR\n")
-    parts += [f"{sec}VAR_OUTPUT\n{_decl(outputs, ind)}\n{sec}END_VAR\n",
-              f"{sec}VAR\n{_decl(statics, ind)}\n{sec}END_VAR\n",
-              f"{sec}VAR_TEMP\n{_decl(T.FB_TEMPS, ind)}\n{sec}END_VAR\n"]
+        parts.append(f"VAR_IN_OUT\n{ind}Regs : {ST_REGS}; (* the data block as registers *)\nEND_VAR\n")
+    parts += [f"{sec}VAR_OUTPUT\n{_decl(outputs, ind, not scl)}\n{sec}END_VAR\n",
+              f"{sec}VAR\n{_decl(T.FB_STATICS, ind, not scl)}\n{sec}END_VAR\n",
+              f"{sec}VAR_TEMP\n{_decl(temps, ind, not scl)}\n{sec}END_VAR\n"]
     if scl:
         parts.append(f"\nBEGIN\n{_indent(body, 4)}END_FUNCTION_BLOCK\n")
     else:
+        parts.append(_st_constants(st_constants(layout)))
         parts.append(f"{body}END_FUNCTION_BLOCK\n")
     return "".join(parts)
 
 
+ST_REGS, ST_VALVES = "FS_Regs", "FS_ValveWords"
+
+
 def st(layout: Layout, params: FBParams) -> str:
-    """IEC 61131-3 ST (CODESYS / TwinCAT class) over the holding-register image `Regs`."""
+    """IEC 61131-3 edition-2 ST over the holding-register image `Regs` (a named array type)."""
     consts = constants(layout)
     lang = _ST(layout)
     nregs = (layout.size + 1) // 2
-    regs = f"VAR_IN_OUT\n    Regs : ARRAY[0..{nregs - 1}] OF WORD;\nEND_VAR\n"
-    out = [_header_comment(layout, "st", "// ")]
-    out.append(f"TYPE {UDT[SLOT.name]} :\nSTRUCT\n{_decl(_struct_rows(SLOT))}\nEND_STRUCT\nEND_TYPE\n\n")
-    out.append("FUNCTION FS_Get32 : DWORD\nVAR_INPUT\n    W : DINT;\nEND_VAR\n" + regs +
-               "FS_Get32 := SHL(WORD_TO_DWORD(Regs[W]), 16) OR WORD_TO_DWORD(Regs[W + 1]);\n"
-               "END_FUNCTION\n\n")
-    out.append("FUNCTION FS_Put32 : BOOL\nVAR_INPUT\n    W : DINT;\n    V : DWORD;\nEND_VAR\n" + regs +
-               "Regs[W] := DWORD_TO_WORD(SHR(V, 16));\nRegs[W + 1] := DWORD_TO_WORD(V AND 16#FFFF);\n"
-               "FS_Put32 := TRUE;\nEND_FUNCTION\n\n")
+    regs = f"VAR_IN_OUT\n    Regs : {ST_REGS};\nEND_VAR\n"
+    out = [_header_comment(layout, "st")]
+    out.append(f"TYPE\n    {ST_REGS} : ARRAY[0..{nregs - 1}] OF WORD; (* the data block as registers *)\nEND_TYPE\n\n"
+               f"TYPE\n    {ST_VALVES} : ARRAY[0..{layout.lanes - 1}] OF DWORD; (* one valve word per lane *)\n"
+               "END_TYPE\n\n")
+    out.append("FUNCTION FS_DW : DWORD (* two registers, high word first, as one DWORD *)\n"
+               "VAR_INPUT\n    Hi : WORD;\n    Lo : WORD;\nEND_VAR\n"
+               "FS_DW := SHL(WORD_TO_DWORD(Hi), 16) OR WORD_TO_DWORD(Lo);\nEND_FUNCTION\n\n")
     body = lang.translate(Template(T.LOG_BODY).substitute(consts))
-    out.append(f"FUNCTION {LOG} : BOOL\nVAR_INPUT\n{_decl(T.LOG_INPUTS)}\nEND_VAR\n{regs}"
-               f"VAR\n    k : DINT;\nEND_VAR\n{body}{LOG} := TRUE;\nEND_FUNCTION\n\n")
+    out.append(f"FUNCTION {LOG} : BOOL\nVAR_INPUT\n{_decl(T.LOG_INPUTS, st=True)}\nEND_VAR\n{regs}"
+               f"VAR\n    k : DINT;\n    dw : DWORD;\nEND_VAR\n"
+               f"{_st_constants(_used(body, st_constants(layout)))}{body}{LOG} := TRUE;\nEND_FUNCTION\n\n")
     out.append(_fb(layout, params, consts, lang, scl=False))
     return "".join(out)
 

@@ -18,7 +18,7 @@ KEYS: list[Key] = [
     Key("plc", "watchdog_s", float, 0.5, "all valves off when the host heartbeat has not changed for this long (s)", positive),
     Key("plc", "ring_capacity", int, 128, "plan ring entries in the data block (host writes, PLC takes)", _between(1, 4096)),
     Key("plc", "fire_log_capacity", int, 256, "fire-log records in the data block (a ring the PLC overwrites)", _between(1, 4096)),
-    Key("plc", "pending_capacity", int, 128, "pending-table slots of the function block (taken entries waiting or blowing)", _between(1, 1024)),
+    Key("plc", "pending_capacity", int, 128, "pending-table slots of the function block (taken entries waiting or blowing; kept in the data block)", _between(1, 1024)),
     Key("plc", "late_tolerance_s", float, 0.002, "an entry reached later than this plus one scan after its pulse is skipped as late, never fired (s of belt travel; the PLC compares ceil((late_tolerance_s + scan_s)·belt.speed_mps·encoder.pulses_per_m) pulses)", positive),
     Key("plc", "max_duration_s", float, 0.1, "the function block clamps every blow to this duration (s)", positive),
     Key("plc", "db_number", int, 100, "S7 data-block number, when the s7:// URL has no db=", _between(1, 65535)),

@@ -23,7 +23,7 @@ from foundation.errors import ConfigError
 from host.config import Config
 
 MAGIC = 0x46534F52  # "FSOR"
-VERSION = 1
+VERSION = 2  # 2: boot_epoch, stale_writes, the pending table in the data block, flag restart
 MAX_SIZE = 65534  # an S7-1200 standard-access DB, and 32767 Modbus registers
 
 # S7 elementary types: size in bytes, struct format character.
@@ -39,9 +39,10 @@ HOST, PLC = "host", "plc"
 FLAGS: dict[str, tuple[int, str]] = {
     "late": (0x0001, "reached more than the late tolerance after its pulse: skipped, never fired late"),
     "clamped": (0x0002, "duration clamped to the maximum"),
-    "watchdog": (0x0004, "host heartbeat lost: skipped, or cut short when it was blowing"),
+    "watchdog": (0x0004, "host heartbeat lost: cancelled (pending or still in the ring), or cut short when it was blowing"),
     "invalid": (0x0008, "rejected: seq is not the ring index, lane out of range, no port or zero duration"),
     "not_fired": (0x0010, "the valves never opened for this entry"),
+    "restart": (0x0020, "the function block restarted while the entry was pending (skipped) or blowing (cut short)"),
 }
 FLAG = {name: bit for name, (bit, _) in FLAGS.items()}
 
@@ -50,7 +51,7 @@ STATUS: dict[str, tuple[int, str]] = {
     "running": (0x0001, "the function block has scanned since start"),
     "tripped": (0x0002, "watchdog tripped: valves held off until the host heartbeat changes"),
     "pending_full": (0x0004, "this scan an entry waited in the ring because the pending table was full"),
-    "ring_error": (0x0008, "write_index - read_index exceeds the ring capacity: nothing is taken"),
+    "ring_error": (0x0008, "write_index - read_index exceeds the ring capacity: that write_index is not accepted"),
 }
 STATUS_BIT = {name: bit for name, (bit, _) in STATUS.items()}
 
@@ -163,7 +164,8 @@ FIRE_RECORD = Struct.of("FireRecord", [
     ("duration_us", "UDINT", "actual open time (us), 0 when not fired"),
 ])
 
-# Function-block instance data (not in the data block): one pending-table slot.
+# One slot of the function block's pending table, kept in the data block (PLC-owned) so that a
+# restarted function block finds what its predecessor held (README "Restart semantics").
 SLOT = Struct.of("Slot", [
     ("state", "UINT", "0 free, 1 pending, 2 blowing"),
     ("lane", "UINT", "lane"),
@@ -194,6 +196,8 @@ def _header_specs(lanes: int, ring: int, log: int, pending: int) -> list[tuple]:
         ("pending", "UINT", "pending-table slots in use (waiting or blowing)", PLC),
         ("active", "UINT", "entries blowing now", PLC),
         ("plc_heartbeat", "UDINT", "bumped by the PLC every scan", PLC),
+        ("boot_epoch", "UDINT", "set at the first scan of every FB instance (PLC start or FB restart) to the "
+                                "retained value + 1, skipping 0: a change tells the host the PLC restarted", PLC),
         ("encoder", "DINT", "belt encoder count at the last scan (signed 32-bit, wraps)", PLC),
         ("clock_us", "UDINT", "PLC microsecond clock at the last scan (wraps)", PLC),
         ("fire_index", "UDINT", "fire-log records written (free-running)", PLC),
@@ -203,6 +207,7 @@ def _header_specs(lanes: int, ring: int, log: int, pending: int) -> list[tuple]:
         ("clamped", "UDINT", "entries whose duration was clamped", PLC),
         ("rejected", "UDINT", "entries rejected as invalid", PLC),
         ("watchdog_trips", "UDINT", "times the watchdog closed the valves", PLC),
+        ("stale_writes", "UDINT", "host writes that moved write_index backwards: ignored", PLC),
         ("max_duration_us", "UDINT", "parameter echo: duration clamp (us)", PLC),
         ("late_tolerance_pulses", "UDINT", "parameter echo: late tolerance (pulses)", PLC),
         ("watchdog_us", "UDINT", "parameter echo: watchdog time (us)", PLC),
@@ -244,6 +249,7 @@ class Layout:
     valves: Array = field(init=False)
     ring: Array = field(init=False)
     fire_log: Array = field(init=False)
+    pending_table: Array = field(init=False)
     size: int = field(init=False)
     layout_hash: int = field(init=False)
 
@@ -261,8 +267,10 @@ class Layout:
         log = Array("fire_log", s7_align(ring.end, 2), FIRE_RECORD, self.fire_log_capacity, PLC)
         set_(self, "valves", valves)
         set_(self, "ring", ring)
+        pend = Array("pending_table", s7_align(log.end, 2), SLOT, self.pending_capacity, PLC)
         set_(self, "fire_log", log)
-        set_(self, "size", log.end)
+        set_(self, "pending_table", pend)
+        set_(self, "size", pend.end)
         digest = zlib.crc32(json.dumps(self._structure(), sort_keys=True).encode())
         set_(self, "layout_hash", digest)
         header = tuple(Field(f.name, f.type, f.offset, f.doc, f.owner, digest)
@@ -278,10 +286,15 @@ class Layout:
             raise ConfigError(f"belt.lanes: {e}") from None
         if layout.size > MAX_SIZE:
             raise ConfigError(f"plc.ring_capacity: the data block would be {layout.size} bytes, more than "
-                              f"{MAX_SIZE}: lower plc.ring_capacity or plc.fire_log_capacity")
+                              f"{MAX_SIZE}: lower plc.ring_capacity, plc.fire_log_capacity or plc.pending_capacity")
         return layout
 
     # --- look-ups -------------------------------------------------------------------------
+    @property
+    def arrays(self) -> tuple[Array, ...]:
+        """The regions after the header, in image order."""
+        return (self.valves, self.ring, self.fire_log, self.pending_table)
+
     def field(self, name: str) -> Field:
         for f in self.header:
             if f.name == name:
@@ -295,7 +308,7 @@ class Layout:
     def owned_ranges(self, owner: str) -> list[tuple[int, int]]:
         """[start, end) byte ranges owned by `owner`, merged."""
         spans = [(f.offset, f.offset + f.size) for f in self.header if f.owner == owner]
-        spans += [(a.offset, a.end) for a in (self.valves, self.ring, self.fire_log) if a.owner == owner]
+        spans += [(a.offset, a.end) for a in self.arrays if a.owner == owner]
         spans.sort()
         merged: list[list[int]] = []
         for a, b in spans:
@@ -317,6 +330,9 @@ class Layout:
     def fire_offset(self, index: int) -> int:
         return self.fire_log.offset + (index % self.fire_log_capacity) * self.fire_log.stride
 
+    def slot_offset(self, slot: int) -> int:
+        return self.pending_table.offset + slot * self.pending_table.stride
+
     # --- JSON -----------------------------------------------------------------------------
     def _structure(self) -> dict[str, Any]:
         """Everything that defines the image, without the hash value (what the hash covers)."""
@@ -330,7 +346,7 @@ class Layout:
                        for f in fields(self.header)],
             "arrays": [[a.name, a.offset, a.stride, a.count, a.owner,
                         fields(a.element.fields) if isinstance(a.element, Struct) else a.element]
-                       for a in (self.valves, self.ring, self.fire_log)],
+                       for a in self.arrays],
         }
 
     def to_json(self) -> dict[str, Any]:
@@ -367,6 +383,9 @@ class Layout:
                 "index": "fire_index", "slot": "index mod capacity",
                 "flags": {name: {"bit": bit, "doc": doc} for name, (bit, doc) in FLAGS.items()},
                 "doc": "the PLC writes record k at slot k mod capacity, then sets fire_index = k + 1"}),
+            "pending_table": array(self.pending_table, {
+                "doc": "the function block's pending table: entries taken from the ring, waiting for their "
+                       "pulse (state 1) or blowing (state 2); the host never writes it"}),
             "status_bits": {name: {"bit": bit, "doc": doc} for name, (bit, doc) in STATUS.items()},
             "owners": [{"owner": owner, "offset": a, "size": b - a}
                        for owner in (HOST, PLC) for a, b in self.owned_ranges(owner)],

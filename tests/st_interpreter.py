@@ -59,10 +59,13 @@ class Program:
 
     def __init__(self, source: tf.SourceCode):
         self.structs: dict[str, dict[str, str]] = {}
+        self.aliases: dict[str, Any] = {}  # named array types
         self.functions: dict[str, tf.Function] = {}
         self.blocks: dict[str, tf.FunctionBlock] = {}
         for item in source.items:
-            if isinstance(item, tf.DataTypeDeclaration):
+            if isinstance(item, tf.DataTypeDeclaration) and isinstance(item.declaration, tf.ArrayTypeDeclaration):
+                self.aliases[str(item.declaration.name).upper()] = _type_of(item.declaration.init)
+            elif isinstance(item, tf.DataTypeDeclaration):
                 decl = item.declaration
                 fields = {}
                 for el in decl.declarations:
@@ -91,6 +94,7 @@ class Program:
                 continue
             for item in block.items:
                 t = _type_of(item.init)
+                t = self.aliases.get(t, t) if isinstance(t, str) else t
                 for v in item.variables:
                     name = _name(v.variable)
                     assert name not in types, f"{name} declared twice (ST names are case-insensitive)"
@@ -233,8 +237,9 @@ class Program:
         self.declare(fn.declarations, frame, types)
         ret = str(getattr(fn.return_type, "type", fn.return_type)).upper()
         frame[name], types[name] = self.default(ret), ret
-        for a in args:
-            pname = _name(a.name)
+        inputs = [n for n in types if n != name]
+        for pos, a in enumerate(args):
+            pname = inputs[pos] if a.name is None else _name(a.name)  # a non-formal call: in order
             if types[pname] in INT_TYPES or types[pname] == "BOOL":
                 v, _ = self.expr(a.value, env)
                 frame[pname] = wrap(v, types[pname])

@@ -148,17 +148,100 @@ def test_watchdog_closes_every_valve_and_nothing_fires_until_the_heartbeat_retur
     assert r.log()[-1].flags == 0 and r.counter("watchdog_trips") == 1 and not r.fb.tripped
 
 
-def test_tripped_until_the_first_heartbeat():
+def test_tripped_until_the_first_heartbeat_and_entries_wait_for_it():
     r = Rig()
     r.hb = 0  # Rig beat once; make a fresh FB that never sees a change
     fb = FunctionBlock(LAYOUT, PARAMS)
     image = r.codec.new_image()
     fb.scan(image, 0, 0)
     r.image, r.fb = image, fb
-    r.publish((0, 20, 1, 1000))
+    r.publish((0, r.enc + 40, 1, 1000))
     r.scan(5, beat=False)
+    assert r.log() == [] and r.counter("read_index") == 0 and r.codec.valves(r.image) == [0, 0, 0, 0]
+    r.hb = 1
+    r.scan(10)  # the host is there: the entry is taken and fires at its pulse
     (rec,) = r.log()
-    assert rec.flags == FLAG["watchdog"] | NF and r.counter("watchdog_trips") == 0
+    assert rec.flags == 0 and r.counter("watchdog_trips") == 0
+
+
+def test_a_watchdog_trip_cancels_everything_a_dead_host_planned():
+    r = Rig()
+    n = LAYOUT.pending_capacity
+    r.publish(*[(0, r.enc + 50_000, 1, 1000)] * (n + 3))  # n pending, 3 left in the ring
+    r.scan(3)
+    assert r.counter("pending") == n and r.counter("read_index") == n
+    r.scan(PARAMS.watchdog_us // SCAN + 2, beat=False)
+    log = r.log()
+    assert [rec.seq for rec in log] == list(range(n + 3))
+    assert {rec.flags for rec in log} == {FLAG["watchdog"] | NF}
+    assert r.counter("read_index") == n + 3 and r.counter("pending") == 0
+    r.hb += 1
+    r.scan(3000, pulses=40)  # a new host: nothing of the old one fires, its own entries do
+    r.publish((1, r.enc + 30, 2, 1000))
+    r.scan(10)
+    assert len(r.log()) == n + 4 and r.log()[-1].flags == 0 and r.counter("executed") == 1
+
+
+def test_a_stale_write_index_is_ignored_and_counted_once():
+    r = Rig()
+    r.publish(*[(0, r.enc + 5000, 1, 1000)] * 5)
+    r.scan(2)
+    r.codec.set(r.image, "write_index", 2)  # a replayed publish from an old connection
+    r.scan(3)
+    assert r.counter("stale_writes") == 1 and not r.counter("status") & STATUS_BIT["ring_error"]
+    r.codec.set(r.image, "write_index", 5)  # the host repairs it
+    r.publish((1, r.enc + 30, 2, 1000))
+    r.scan(10)
+    assert r.counter("read_index") == 6 and r.counter("stale_writes") == 1 and r.log()[-1].flags == 0
+
+
+def test_boot_epoch_changes_at_every_start():
+    r = Rig()
+    assert r.counter("boot_epoch") == 1  # a fresh data block
+    r.fb = FunctionBlock(LAYOUT, PARAMS)
+    r.scan(1)
+    assert r.counter("boot_epoch") == 2
+    r.codec.set(r.image, "boot_epoch", 0xFFFFFFFF)
+    r.fb = FunctionBlock(LAYOUT, PARAMS)
+    r.scan(1)
+    assert r.counter("boot_epoch") == 1  # 0 is skipped
+
+
+def test_an_fb_restart_logs_every_entry_it_held_once_and_zeroes_the_valves():
+    r = Rig()
+    r.publish((0, r.enc + 20, 1, 50_000), (1, r.enc + 5000, 2, 1000), (2, r.enc + 5000, 4, 1000))
+    r.scan(10)  # entry 0 blows, 1 and 2 pend
+    assert r.codec.valves(r.image)[0] == 1 and r.counter("pending") == 3
+    r.fb = FunctionBlock(LAYOUT, PARAMS)  # restart on the retained image
+    r.scan(1)
+    blowing, p1, p2 = r.log()
+    assert blowing.flags == FLAG["restart"] and 0 < blowing.duration_us <= 50_000
+    assert p1.flags == p2.flags == FLAG["restart"] | NF and (p1.seq, p2.seq) == (1, 2)
+    assert r.codec.valves(r.image) == [0, 0, 0, 0] and r.counter("pending") == 0
+    r.scan(500)
+    assert len(r.log()) == 3  # nothing held before the restart fires or logs again
+    r.publish((3, r.enc + 30, 8, 1000))
+    r.scan(10)
+    assert r.log()[-1].seq == 3 and r.log()[-1].flags == 0
+
+
+def test_an_encoder_jump_of_any_size_uses_the_signed_distance_at_the_scan():
+    """d = fire_pulse - encoder (signed 32-bit) at each scan: a jump that puts a pulse more than
+    2**31 behind shows it ahead again (a 32-bit counter cannot tell), the same in ST and SCL."""
+    r = Rig()
+    e0, tol = r.enc, PARAMS.late_tolerance_pulses
+    r.publish((0, e0 + 1000, 1, 1000), (1, e0 + 2 ** 31 - 1000, 2, 1000))
+    r.scan(1, pulses=0)
+    r.enc = e0 + 2 ** 31 + 2000  # entry 1 is 3000 behind: late; entry 0 2**31 + 1000 behind: "ahead"
+    r.scan(1, pulses=0)
+    (late,) = r.log()
+    assert late.seq == 1 and late.flags == FLAG["late"] | NF and r.counter("pending") == 1
+    r.enc = e0 + 995  # back before entry 0: it waits
+    r.scan(1, pulses=0)
+    assert len(r.log()) == 1 and r.counter("pending") == 1
+    r.enc = e0 + 1000 + tol  # due, exactly at the tolerance: fires
+    r.scan(3, pulses=0)
+    assert r.log()[-1].seq == 0 and r.log()[-1].flags == 0
 
 
 def test_invalid_entries_are_rejected_and_logged():
