@@ -8,6 +8,7 @@ import struct
 
 import pytest
 
+import plc_scenarios
 import st_interpreter
 from flexsort_cli import flexsort
 from host.config import load_config
@@ -117,49 +118,19 @@ def small_st():
     return layout, st_interpreter.Program(st_interpreter.parse(st(layout, FBParams.from_config(SMALL))))
 
 
-def _regs(image: bytearray) -> list[int]:
-    return list(struct.unpack(f">{len(image) // 2}H", image))
-
-
 @pytest.mark.parametrize("seed", range(3))
 def test_generated_st_matches_the_reference_scan_by_scan(small_st, seed):
-    """Random traffic (due, late, clamped, invalid, overlapping, ring full, pending full, heartbeat
-    gaps, encoder wrap): after every scan the ST's register image equals the reference's image."""
+    """The random traffic of tests/plc_scenarios.py, through blark's parse tree: after every scan
+    the ST's register image equals the reference's image (the compiled ST: test_plc_matiec.py)."""
     layout, program = small_st
-    rng = random.Random(seed)
-    codec, params = Codec(layout), FBParams.from_config(SMALL)
-    fb = FunctionBlock(layout, params)
-    inst = st_interpreter.BlockInstance(program, "FS_Sorter")
-    image = bytearray(layout.size)
-    regs = _regs(image)
-    enc, wi, hb, seq = 2 ** 31 - 150 - rng.randrange(100), 0, 0, 0
-    for k in range(160):
-        now = 4_294_900_000 + 1000 * k  # the µs clock wraps too
-        enc += rng.choice([10, 14, 14, 20])
-        if rng.random() < 0.7 and k < 120:
-            hb += 1
-            codec.set(image, "host_heartbeat", hb & 0xFFFFFFFF)
-        if rng.random() < 0.3:
-            ri = codec.get(image, "read_index")
-            for _ in range(rng.randrange(1, 4)):
-                if (wi - ri) % 2 ** 32 >= layout.ring_capacity:
-                    break
-                bad = rng.random() < 0.1
-                tol = params.late_tolerance_pulses  # boundaries: due now, just late, just in time
-                ahead = rng.choice([-tol - 1, -tol, -tol + 1, 0, 1]) if rng.random() < 0.3 else rng.randrange(-60, 120)
-                e = PlanEntry(seq if not bad else seq + 7, rng.randrange(3 if bad else 2), enc + ahead,
-                              rng.randrange(1, 2 ** 32) if rng.random() > 0.05 else 0,
-                              rng.choice([1000, 3000, 5000, 9000]))
-                off = layout.ring_offset(wi)
-                image[off:off + layout.ring.stride] = codec.encode_entry(e)
-                wi, seq = wi + 1, seq + 1
-            codec.set(image, "write_index", wi & 0xFFFFFFFF)
-        # the host's bytes into the ST's registers, then one scan of each
-        for a, b in layout.owned_ranges("host"):
-            regs[a // 2:b // 2] = _regs(image[a:b])
-        fb.scan(image, now, enc)
-        out = inst(Encoder=((enc + 2 ** 31) % 2 ** 32) - 2 ** 31, NowUs=now % 2 ** 32, Regs=regs)
-        assert bytes(struct.pack(f">{len(regs)}H", *regs)) == bytes(image), f"scan {k}: images differ"
-        assert out["valves"] == fb.outputs and out["tripped"] == fb.tripped
-    h = codec.header(image)
-    assert h["executed"] and h["fire_index"] and h["watchdog_trips"], h  # the traffic did exercise the FB
+    inst = [None]
+
+    def run(image: bytearray, now: int, enc: int, restart: bool) -> plc_scenarios.Scan:
+        if restart:
+            inst[0] = st_interpreter.BlockInstance(program, "FS_Sorter")
+        regs = list(struct.unpack(f">{len(image) // 2}H", image))
+        out = inst[0](Encoder=enc, NowUs=now, Regs=regs)
+        return plc_scenarios.Scan(struct.pack(f">{len(regs)}H", *regs), out["valves"], out["tripped"])
+
+    h = plc_scenarios.compare(layout, FBParams.from_config(SMALL), run, seed, 200)
+    assert h["executed"] and h["fire_index"], h  # the traffic did exercise the FB
