@@ -79,6 +79,8 @@ class FBParams(NamedTuple):
     late_tolerance_pulses: int
     watchdog_us: int
     scan_us: int
+    sim_upulses_per_scan: int = 0  # the OpenPLC program's own encoder (plc.simulate_encoder): µpulses a scan
+
 
     @classmethod
     def from_config(cls, cfg: Config) -> "FBParams":
@@ -87,7 +89,8 @@ class FBParams(NamedTuple):
         return cls(max_duration_us=round(p.max_duration_s * 1e6),
                    late_tolerance_pulses=math.ceil((p.late_tolerance_s + p.scan_s) * pulses_per_s - 1e-9),
                    watchdog_us=round(p.watchdog_s * 1e6),
-                   scan_us=max(1, round(p.scan_s * 1e6)))
+                   scan_us=max(1, round(p.scan_s * 1e6)),
+                   sim_upulses_per_scan=round(p.scan_s * pulses_per_s * 1e6) if p.simulate_encoder else 0)
 
 
 class ValveEvent(NamedTuple):

@@ -1,7 +1,8 @@
 """PLC sources from the layout: Siemens SCL (TIA Portal external source) and IEC 61131-3 ST.
 
-`python -m plc_logic.generate` rewrites the checked-in plc_logic/generated/ from config/line.toml;
-`flexsort plc export --lang scl|st --out DIR` writes them for any configuration.
+`python -m plc_logic.generate` rewrites the checked-in plc_logic/generated/ from config/line.toml
+(and the OpenPLC program from config/profiles/openplc.toml);
+`flexsort plc export --lang scl|st|openplc --out DIR` writes them for any configuration.
 """
 from __future__ import annotations
 
@@ -10,13 +11,14 @@ import sys
 from pathlib import Path
 from string import Template
 
+from foundation.errors import ConfigError
 from plc_logic import fb_template as T
 from plc_logic.function_block import FBParams
-from plc_logic.layout import (FIRE_RECORD, FLAG, MAGIC, PLAN_ENTRY, SLOT, STATUS_BIT, VERSION, Layout,
+from plc_logic.layout import (FIRE_RECORD, FLAG, MAGIC, PLAN_ENTRY, PLC, SLOT, STATUS_BIT, VERSION, Layout,
                               Struct, s7_size)
 
 GENERATED = Path(__file__).resolve().parent / "generated"
-FILES = {"scl": "flexsort.scl", "st": "flexsort.st"}
+FILES = {"scl": "flexsort.scl", "st": "flexsort.st", "openplc": "flexsort_openplc.st"}
 DB, FB, LOG = "FS_Data", "FS_Sorter", "FS_Log"
 UDT = {PLAN_ENTRY.name: "FS_PlanEntry", FIRE_RECORD.name: "FS_FireRecord", SLOT.name: "FS_Slot"}
 
@@ -301,12 +303,70 @@ def st(layout: Layout, params: FBParams) -> str:
     return "".join(out)
 
 
-LANGS = {"scl": scl, "st": st}
+OPENPLC_WORDS = 1024  # %MW0..%MW1023, holding registers 1024..2047
+OPENPLC_PROFILE = Path(__file__).resolve().parents[1] / "config" / "profiles" / "openplc.toml"
+
+
+def _time_literal(us: int) -> str:
+    """An edition-2 TIME literal (T#1ms, T#0.5ms): no `us` unit."""
+    return f"T#{us / 1000:g}ms"
+
+
+def openplc(layout: Layout, params: FBParams) -> str:
+    """A whole OpenPLC v3 program: the ST library, a PROGRAM whose located words %MW0.. are the
+    data block (copied into the FB's register array and the PLC-owned words back each scan),
+    the encoder from %IW0 (high) / %IW1 (low) or simulated, lane k's valve word on %QW(2k)
+    (high) / %QW(2k+1) (low), and the CONFIGURATION Config0 / RESOURCE Res0 / TASK at plc.scan_s."""
+    nregs = (layout.size + 1) // 2
+    if nregs > OPENPLC_WORDS:
+        raise ConfigError(f"plc.ring_capacity: the data block is {nregs} registers, more than OpenPLC's "
+                          f"{OPENPLC_WORDS} %MW words: use --config config/profiles/openplc.toml or lower "
+                          "plc.ring_capacity, plc.fire_log_capacity, plc.pending_capacity")
+    sim = params.sim_upulses_per_scan
+    if sim >= 2 ** 32 - 10 ** 6:
+        raise ConfigError("plc.simulate_encoder: more than 4000 pulses a scan cannot be simulated")
+    plc_words = [w for a, b in layout.owned_ranges(PLC) for w in range(a // 2, (b + 1) // 2)]
+    lines = [f"(* OpenPLC v3 program (README \"OpenPLC\"): the data block is %MW0..%MW{nregs - 1} = holding",
+             f"   registers 1024..{1023 + nregs}; point the host at modbus+tcp://HOST:502?base=1024. *)",
+             "PROGRAM flexsort_main",
+             "VAR (* the data block, one located word each (matiec takes no located arrays) *)"]
+    lines += [f"    Mw{k} AT %MW{k} : WORD;" for k in range(nregs)]
+    lines += ["END_VAR", "VAR (* the belt encoder, a 32-bit count in two input words *)",
+              "    EncoderHi AT %IW0 : WORD;", "    EncoderLo AT %IW1 : WORD;", "END_VAR",
+              "VAR (* lane k's valve word: %QW(2k) ports 16..31, %QW(2k+1) ports 0..15 *)"]
+    for k in range(layout.lanes):
+        lines += [f"    Valves{k}Hi AT %QW{2 * k} : WORD;", f"    Valves{k}Lo AT %QW{2 * k + 1} : WORD;"]
+    lines += ["END_VAR", "VAR",
+              f"    Img : {ST_REGS};", f"    Sorter : {FB};",
+              "    Clock : UDINT; (* us: the task interval counted every scan (OpenPLC's own clock) *)",
+              "    Count : UDINT; (* simulated encoder count *)",
+              "    Micro : UDINT; (* simulated encoder: micro-pulses not yet counted *)",
+              "    Encoder : DINT;", "    V : DWORD;", "END_VAR",
+              f"Clock := Clock + {params.scan_us};"]
+    if sim:
+        lines += [f"(* plc.simulate_encoder: belt.speed_mps * encoder.pulses_per_m = {sim} micro-pulses a scan *)",
+                  f"Micro := Micro + {sim};", "Count := Count + Micro / 1000000;", "Micro := Micro MOD 1000000;",
+                  "Encoder := UDINT_TO_DINT(Count);"]
+    else:
+        lines += ["Encoder := DWORD_TO_DINT(FS_DW(EncoderHi, EncoderLo));"]
+    lines += [f"Img[{k}] := Mw{k};" for k in range(nregs)]
+    lines += [f"Sorter(Encoder := Encoder, NowUs := Clock, Regs := Img);"]
+    lines += [f"Mw{k} := Img[{k}];" for k in plc_words]
+    for k in range(layout.lanes):
+        lines += [f"V := Sorter.Valves[{k}];", f"Valves{k}Hi := DWORD_TO_WORD(SHR(V, 16));",
+                  f"Valves{k}Lo := DWORD_TO_WORD(V AND 16#FFFF);"]
+    lines += ["END_PROGRAM", "", "CONFIGURATION Config0", "    RESOURCE Res0 ON PLC",
+              f"        TASK task0(INTERVAL := {_time_literal(params.scan_us)}, PRIORITY := 0);",
+              "        PROGRAM instance0 WITH task0 : flexsort_main;", "    END_RESOURCE", "END_CONFIGURATION", ""]
+    return st(layout, params) + "\n" + "\n".join(lines)
+
+
+LANGS = {"scl": scl, "st": st, "openplc": openplc}
 
 
 def sources(layout: Layout, params: FBParams) -> dict[str, str]:
-    """File name → text of every generated source."""
-    return {FILES[lang]: fn(layout, params) for lang, fn in LANGS.items()}
+    """File name → text of the generated SCL and ST of one configuration."""
+    return {FILES[lang]: LANGS[lang](layout, params) for lang in ("scl", "st")}
 
 
 def write(out_dir: Path, layout: Layout, params: FBParams, langs=("scl", "st")) -> list[Path]:
@@ -323,7 +383,10 @@ def main() -> int:
     from host.config import load_config
 
     cfg = load_config()
-    for path in write(GENERATED, Layout.from_config(cfg), FBParams.from_config(cfg)):
+    paths = write(GENERATED, Layout.from_config(cfg), FBParams.from_config(cfg))
+    cfg = load_config(OPENPLC_PROFILE)
+    paths += write(GENERATED, Layout.from_config(cfg), FBParams.from_config(cfg), ("openplc",))
+    for path in paths:
         print(path, file=sys.stderr)
     return 0
 

@@ -27,6 +27,7 @@ KEYS: list[Key] = [
     Key("plc", "reconnect_timeout_s", float, 5.0, "the host retries a lost PLC connection this long before it gives up (s)", positive),
     Key("plc", "timeout_s", float, 1.0, "timeout of one protocol request (s)", positive),
     Key("plc", "poll_s", float, 0.01, "fire-log polling period of `plc download --wait` and `serve` (s)", positive),
+    Key("plc", "simulate_encoder", bool, False, "the program of `plc export --lang openplc` advances its own encoder at belt.speed_mps·encoder.pulses_per_m from its clock instead of reading %IW0/%IW1 (running without hardware)"),
 ]
 
 

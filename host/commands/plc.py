@@ -40,7 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                                       "flexsort.scl (TIA Portal external source) and/or flexsort.st (IEC 61131-3).",
                           epilog="example: flexsort plc export --lang scl --out plc_src/")
     add_config_args(exp)
-    exp.add_argument("--lang", choices=("scl", "st", "all"), default="all", help="which source (default: all)")
+    exp.add_argument("--lang", choices=("scl", "st", "openplc", "all"), default="all",
+                     help="which source (default: all = scl and st; openplc: a whole OpenPLC v3 program)")
     exp.add_argument("--out", required=True, metavar="DIR", help="output folder (created when missing)")
     exp.set_defaults(func=_export)
 
@@ -140,7 +141,7 @@ def _layout(args: argparse.Namespace) -> int:
         print(f"{f['offset']:>6}  {f['type']:<6} {f['owner']:<5} {f['name']}{value}")
     v = doc["valves"]
     print(f"{v['offset']:>6}  DWORD  plc   valves[0..{v['count'] - 1}]")
-    for name in ("plan_ring", "fire_log"):
+    for name in ("plan_ring", "fire_log", "pending_table"):
         r = doc[name]
         fields = ", ".join(f"{f['name']}@{f['offset']}:{f['type']}" for f in r["fields"])
         print(f"{r['offset']:>6}  {r['owner']:<12} {name}[0..{r['capacity'] - 1}], stride {r['stride']}: {fields}")
