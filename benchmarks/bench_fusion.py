@@ -25,7 +25,7 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy import ndimage  # noqa: E402
 
-from host.config import load_config  # noqa: E402
+from foundation.config import load_config  # noqa: E402
 from host.fusion.depth import DepthCamera, DepthSegmenter, SegmentParams  # noqa: E402
 from host.fusion.fuser import Fuser  # noqa: E402
 from host.fusion.render import DepthRenderer, make_scene, nir_detection, pack_pieces  # noqa: E402

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from hil import fmu_load, harness, plant
-from host.config import load_config
+from foundation.config import load_config
 
 PAPER = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "paper.toml"
 

@@ -30,7 +30,7 @@ from hil import plant  # noqa: E402
 from hil.cli import resolve_scenario  # noqa: E402
 from hil.harness import run  # noqa: E402
 from hil.metrics import metrics, onset_floor_mm  # noqa: E402
-from host.config import load_config  # noqa: E402
+from foundation.config import load_config  # noqa: E402
 
 
 @contextmanager

@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 from flexsort_cli import COMMAND  # noqa: E402
-from host.config import load_config  # noqa: E402
+from foundation.config import load_config  # noqa: E402
 from host.plan_stream import LinePlanner  # noqa: E402
 from host.planner import Planner  # noqa: E402
 from reference_planner import RefLine, plan_line  # noqa: E402

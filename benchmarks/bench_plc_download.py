@@ -23,7 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from host.config import load_config  # noqa: E402
+from foundation.config import load_config  # noqa: E402
 from host.download import Downloader, entry_fields  # noqa: E402
 from host.plan_stream import LinePlanner  # noqa: E402
 from host.planner import Planner  # noqa: E402

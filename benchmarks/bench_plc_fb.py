@@ -14,7 +14,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from host.config import load_config  # noqa: E402
+from foundation.config import load_config  # noqa: E402
 from plc_logic.codec import Codec, PlanEntry  # noqa: E402
 from plc_logic.function_block import FunctionBlock  # noqa: E402
 from plc_logic.layout import Layout  # noqa: E402

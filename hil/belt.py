@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from host.config import Config
+from foundation.config import Config
 
 US = 1_000_000  # µs per s
 

@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 
 from foundation.errors import UsageError
-from host.cli import add_config_args
-from host.config import REPO_CONFIG, Config, load_config
+from host.commands.args import add_config_args
+from foundation.config import REPO_CONFIG, Config, load_config
 from host.model import G
 
 from hil.keys import STRATEGIES

@@ -18,7 +18,7 @@ import numpy as np
 from hil.belt import US, Belt
 from hil.feeder import Pieces
 from hil.vision import Detections
-from host.config import Config
+from foundation.config import Config
 from host.fusion.depth import DepthCamera
 from host.fusion.fuser import Fuser
 from host.fusion.render import DepthRenderer, TruthPiece

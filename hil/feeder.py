@@ -15,7 +15,7 @@ import numpy as np
 from scipy.special import ndtr, ndtri
 
 from foundation.errors import ConfigError
-from host.config import Config
+from foundation.config import Config
 from host.model import FLAT, OBLATE, VERTICAL
 
 

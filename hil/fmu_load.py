@@ -30,7 +30,7 @@ from fmpy.model_description import ModelDescription
 
 from foundation.errors import UsageError
 from foundation.errors import ConfigError
-from host.config import Config
+from foundation.config import Config
 
 BUNDLED = Path(__file__).resolve().parent / "fmu"
 KEY = "plant.fmu_path"

@@ -21,7 +21,7 @@ from hil.host import Host, PlanLog
 from hil.network import Link
 from hil.plc import SoftPlc
 from hil.valves import Blows, ValveBank
-from host.config import Config
+from foundation.config import Config
 from plc_logic.codec import FireRecord
 from plc_logic.layout import FLAG
 

@@ -25,7 +25,7 @@ from hil.vision import Detections
 
 if TYPE_CHECKING:
     from hil.depth_path import DepthPath
-from host.config import Config
+from foundation.config import Config
 from plc_logic.codec import Codec, PlanEntry
 from plc_logic.layout import Layout
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from foundation.errors import ConfigError
-from host.config import Config, Key, fraction, non_negative, one_of, positive, validator
+from foundation.config import Config, fraction, key, non_negative, one_of, positive, section, validator
 
 STRATEGIES = ("nir-fixed", "depth-fixed", "flexible")
 
@@ -19,92 +19,128 @@ def _below_one(v: float) -> str | None:
     return None if 0 <= v < 1 else "must be within [0, 1)"
 
 
-KEYS: list[Key] = [
-    # -- the run --------------------------------------------------------------------------
-    Key("sim", "duration_s", float, 60.0, "simulated time during which the feeder puts pieces on the belt (s); the run goes on until the last piece has landed", positive),
-    Key("sim", "seed", int, 1, "seed of every random draw of the run (same seed, same run)", _int_range(0, 2 ** 63 - 1)),
-    Key("sim", "encoder_start", int, 0, "encoder count at t = 0 (signed 32-bit; set near 2147483647 to exercise the wrap)", _int_range(-2 ** 31, 2 ** 31 - 1)),
-    Key("sim", "every_scan", bool, False, "call the function block at every scan instead of only at the scans where something can change (a brute-force reference for the fast mode)"),
-    Key("sim", "scan_phase_s", float, 0.0, "time of the PLC's first scan after t = 0 (s), within one scan", non_negative),
-    # -- the host -------------------------------------------------------------------------
-    Key("host", "strategy", str, "flexible", "blow strategy (rows of the paper's Table 5): nir-fixed (NIR only, fixed blow), depth-fixed (NIR + depth, fixed blow), flexible (NIR + depth + the flexible model)", one_of(*STRATEGIES)),
-    Key("host", "fixed_ports", int, 4, "ports opened for every gangue by the fixed-blow strategies", positive),
-    Key("host", "fixed_blow_s", float, 0.012, "blow time of every gangue in the fixed-blow strategies (s)", positive),
-    Key("host", "assumed_height_m", float, 0.05, "height the nir-fixed strategy assumes for every gangue (NIR gives no height) (m)", positive),
-    Key("host", "stall_at_s", float, 0.0, "the host hangs at this time (s): no plans, no heartbeat (with host.stall_s > 0)", non_negative),
-    Key("host", "stall_s", float, 0.0, "how long the host hangs (s); 0: never", non_negative),
-    Key("host", "compute_s", float, 0.0005, "host time from a frame's detections in to its plans handed to the transport (s)", non_negative),
-    # -- the feed -------------------------------------------------------------------------
-    Key("feeder", "rate_per_lane_hz", float, 2.0, "mean pieces per second per lane at the camera line", positive),
-    Key("feeder", "gangue_fraction", float, 0.3, "share of gangue among the pieces", fraction),
-    Key("feeder", "size_min_m", float, 0.05, "smallest piece (largest side of its box) after the screen (m)", positive),
-    Key("feeder", "size_max_m", float, 0.20, "largest piece (largest side of its box) after the screen (m)", positive),
-    Key("feeder", "size_median_m", float, 0.09, "median piece size (log-normal, cut to [size_min_m, size_max_m]) (m)", positive),
-    Key("feeder", "size_log_sigma", float, 0.35, "spread of ln(size) before the cut", non_negative),
-    Key("feeder", "flat_fraction", float, 0.5, "share of pieces lying flat (min(a,b)/h > 1.3)", fraction),
-    Key("feeder", "oblate_fraction", float, 0.35, "share of oblate pieces (0.6 <= min(a,b)/h <= 1.3); the rest stand vertical", fraction),
-    Key("feeder", "min_gap_m", float, 0.05, "least clear gap along the belt between neighbouring pieces of a lane (m)", non_negative),
-    Key("feeder", "lateral_sigma_m", float, 0.01, "spread of a piece's centre across its lane around the lane's centre line (m)", non_negative),
-    Key("feeder", "burst_every_s", float, 0.0, "a burst of feed starts this often (s); 0: no bursts", non_negative),
-    Key("feeder", "burst_s", float, 1.0, "length of one burst (s)", positive),
-    Key("feeder", "burst_factor", float, 3.0, "feed rate during a burst / the mean rate", positive),
-    # -- the cameras ----------------------------------------------------------------------
-    Key("vision", "frame_s", float, 0.02, "camera frame period: a piece is captured in the first frame after its centre crosses the view line (s)", positive),
-    Key("vision", "latency_s", float, 0.03, "processing latency from a frame's capture to its detections at the host (s)", non_negative),
-    Key("vision", "latency_jitter_s", float, 0.005, "the processing latency varies uniformly within ± this (s)", non_negative),
-    Key("vision", "nir_error_rate", float, 0.003, "probability that the NIR camera calls a piece the other class", fraction),
-    Key("vision", "size_sigma", float, 0.03, "depth-camera measurement noise of a, b and h, relative (1 sigma)", non_negative),
-    Key("vision", "nir_size_sigma", float, 0.05, "NIR-camera noise of its 2-D box sides a and b, relative (1 sigma)", non_negative),
-    Key("vision", "position_sigma_m", float, 0.002, "depth camera: noise of the centre position x_m along the belt (m, 1 sigma)", non_negative),
-    Key("vision", "nir_position_sigma_m", float, 0.015, "NIR camera: noise of its 2-D box centre along the belt (m, 1 sigma; coarser pixels, no 3-D centroid)", non_negative),
-    Key("vision", "nir_lateral_sigma_m", float, 0.004, "NIR camera: noise of its box centre across the belt (m, 1 sigma)", non_negative),
-    Key("vision", "depth_frames", bool, True, "the depth strategies run the real fusion path: depth frames rendered from the pieces, NIR lines, host.fusion's Fuser; false: the depth camera's measurement is emulated directly"),
-    Key("vision", "depth_noise_m", float, 0.001, "noise of a rendered depth pixel (m, 1 sigma)", non_negative),
-    Key("vision", "depth_latency_s", float, 0.03, "processing latency from a depth frame's capture to the host (s; jitter vision.latency_jitter_s)", non_negative),
-    # -- the network ----------------------------------------------------------------------
-    Key("network", "latency_s", float, 0.0005, "one-way latency host → PLC of one write request (s)", non_negative),
-    Key("network", "jitter_s", float, 0.0002, "the latency varies uniformly within ± this (s)", non_negative),
-    Key("network", "loss", float, 0.0, "probability that a request's segment is lost and resent after network.retransmit_s (TCP keeps the order)", _below_one),
-    Key("network", "retransmit_s", float, 0.2, "delay of a resend after a loss (TCP retransmission timeout) (s)", positive),
-    Key("network", "max_request_bytes", int, 445, "largest write request (an S7 PDU of 480 bytes carries 445; Modbus 123 registers 246)", _int_range(32, 65535)),
-    # -- the valves -----------------------------------------------------------------------
-    Key("valves", "open_latency_s", float, 0.004, "real valve: coil on → air on at the nozzle (s); the planner assumes nozzles.open_latency_s", non_negative),
-    Key("valves", "close_latency_s", float, 0.003, "real valve: coil off → air off (s)", non_negative),
-    Key("valves", "jitter_s", float, 0.0001, "each opening and closing latency varies uniformly within ± this (s)", non_negative),
-    Key("valves", "supply_pressure_pa", float, None, "real supply pressure at the valves (Pa); unset: nozzles.pressure_pa", positive, optional=True),
-    Key("valves", "pressure_droop", float, 0.10, "relative drop of the supply pressure with every port of a lane open (linear in the open ports)", _below_one),
-    # -- the plant (truth) ----------------------------------------------------------------
-    Key("plant", "drag_coefficient", float, 1.05, "drag coefficient of a piece in flight (air drag ½·ρ_air·C_d·A·v²)", non_negative),
-    Key("plant", "air_density", float, 1.2, "air density (kg/m³)", positive),
-    Key("plant", "jet_efficiency", float, 0.75, "share of a nozzle's thrust P·M_q that reaches a piece standing fully in its jet at the nozzle face", fraction),
-    Key("plant", "jet_decay_m", float, 0.12, "distance from the nozzle face at which the jet's force halves (m)", positive),
-    Key("plant", "jet_half_angle_deg", float, 12.0, "half-angle of a jet's spreading cone (deg)", non_negative),
-    Key("plant", "jet_standoff_m", float, 0.08, "distance along the jet from the nozzle face to the aim point of the array (m)", non_negative),
-    Key("plant", "row_pitch_m", float, 0.022, "spacing of the nozzle rows, across the jet axis (m)", positive),
-    Key("plant", "col_pitch_m", float, 0.025, "spacing of the nozzle columns across the lane; column (grid_cols-1)//2, the first the planner fills, sits on the lane's centre line (m)", positive),
-    Key("plant", "array_offset_m", float, 0.015, "the rows' centre sits this far above the aim point, across the jet (m)", None),
-    Key("plant", "aim_height_m", float, 0.05, "the array is aimed where a piece of this height crosses the blow level (m)", non_negative),
-    Key("plant", "spin_sigma", float, 0.4, "a push off a piece's centre spins it: relative spread (1 sigma) of the force at full eccentricity", non_negative),
-    Key("plant", "valve_rise_s", float, 0.0015, "the jet's force rises linearly over this time after the valve opens (s)", non_negative),
-    Key("plant", "valve_fall_s", float, 0.002, "the jet's force falls linearly over this time after the valve closes (s)", non_negative),
-    Key("plant", "belt_speed_factor", float, 1.0, "real belt speed / belt.speed_mps (drive and roller wear)", positive),
-    Key("plant", "belt_ripple", float, 0.005, "amplitude of the belt's speed ripple, relative", _below_one),
-    Key("plant", "belt_ripple_hz", float, 1.7, "frequency of the belt's speed ripple (Hz)", positive),
-    Key("plant", "edge_speed_factor", float, 0.985, "a piece leaves the discharge edge at this share of the belt speed (slip over the drum)", positive),
-    Key("plant", "edge_speed_sigma", float, 0.01, "piece-to-piece spread of edge_speed_factor (1 sigma)", non_negative),
-    Key("plant", "gangue_density", float, 1850.0, "mean true density of gangue (kg/m³)", positive),
-    Key("plant", "coal_density", float, 1350.0, "mean true density of coal (kg/m³)", positive),
-    Key("plant", "density_sigma", float, 0.06, "piece-to-piece spread of the density, relative (1 sigma)", non_negative),
-    Key("plant", "volume_factor", float, 0.52, "mean true volume / box volume of a piece", fraction),
-    Key("plant", "volume_factor_sigma", float, 0.06, "piece-to-piece spread of the volume factor, relative (1 sigma)", non_negative),
-    Key("plant", "dt_s", float, 0.0002, "step of the flight integration (s)", positive),
-    Key("plant", "model", str, "native", "what flies the pieces: native (numpy, all pieces at once) or fmu (each piece's flight stepped through an FMI 2.0 co-simulation FMU, plant.fmu_path)", one_of("native", "fmu")),
-    Key("plant", "fmu_path", str, None, "with plant.model = fmu: the FMU (.fmu file or unzipped folder) with inputs Fx, Fz (N), parameters mass, drag_factor, g, x0, z0, vx0, vz0 (max_step optional), outputs x, z, vx, vz; unset: the bundled hil/fmu (PieceFlight), built on first use", None, optional=True),
-    # -- the bins -------------------------------------------------------------------------
-    Key("bins", "gangue_min_m", float, 0.70, "gangue bin starts this far from the discharge edge (landing distance, m)", positive),
-    Key("bins", "gangue_max_m", float, 2.5, "the gangue chute's far wall, from the discharge edge (m); a piece flying further is an overshoot", positive),
-    Key("bins", "hit_min_dv_mps", float, 0.25, "a piece counts as hit by the jet when the jet changed its speed by at least this (m/s)", positive),
-]
+@section("sim")
+class Sim:
+    """[sim]"""
+
+    duration_s: float = key(60.0, "simulated time during which the feeder puts pieces on the belt (s); the run goes on until the last piece has landed", positive)
+    seed: int = key(1, "seed of every random draw of the run (same seed, same run)", _int_range(0, 2 ** 63 - 1))
+    encoder_start: int = key(0, "encoder count at t = 0 (signed 32-bit; set near 2147483647 to exercise the wrap)", _int_range(-2 ** 31, 2 ** 31 - 1))
+    every_scan: bool = key(False, "call the function block at every scan instead of only at the scans where something can change (a brute-force reference for the fast mode)")
+    scan_phase_s: float = key(0.0, "time of the PLC's first scan after t = 0 (s), within one scan", non_negative)
+
+
+@section("host")
+class HostSim:
+    """[host]"""
+
+    strategy: str = key("flexible", "blow strategy (rows of the paper's Table 5): nir-fixed (NIR only, fixed blow), depth-fixed (NIR + depth, fixed blow), flexible (NIR + depth + the flexible model)", one_of(*STRATEGIES))
+    fixed_ports: int = key(4, "ports opened for every gangue by the fixed-blow strategies", positive)
+    fixed_blow_s: float = key(0.012, "blow time of every gangue in the fixed-blow strategies (s)", positive)
+    assumed_height_m: float = key(0.05, "height the nir-fixed strategy assumes for every gangue (NIR gives no height) (m)", positive)
+    stall_at_s: float = key(0.0, "the host hangs at this time (s): no plans, no heartbeat (with host.stall_s > 0)", non_negative)
+    stall_s: float = key(0.0, "how long the host hangs (s); 0: never", non_negative)
+    compute_s: float = key(0.0005, "host time from a frame's detections in to its plans handed to the transport (s)", non_negative)
+
+
+@section("feeder")
+class Feeder:
+    """[feeder]"""
+
+    rate_per_lane_hz: float = key(2.0, "mean pieces per second per lane at the camera line", positive)
+    gangue_fraction: float = key(0.3, "share of gangue among the pieces", fraction)
+    size_min_m: float = key(0.05, "smallest piece (largest side of its box) after the screen (m)", positive)
+    size_max_m: float = key(0.20, "largest piece (largest side of its box) after the screen (m)", positive)
+    size_median_m: float = key(0.09, "median piece size (log-normal, cut to [size_min_m, size_max_m]) (m)", positive)
+    size_log_sigma: float = key(0.35, "spread of ln(size) before the cut", non_negative)
+    flat_fraction: float = key(0.5, "share of pieces lying flat (min(a,b)/h > 1.3)", fraction)
+    oblate_fraction: float = key(0.35, "share of oblate pieces (0.6 <= min(a,b)/h <= 1.3); the rest stand vertical", fraction)
+    min_gap_m: float = key(0.05, "least clear gap along the belt between neighbouring pieces of a lane (m)", non_negative)
+    lateral_sigma_m: float = key(0.01, "spread of a piece's centre across its lane around the lane's centre line (m)", non_negative)
+    burst_every_s: float = key(0.0, "a burst of feed starts this often (s); 0: no bursts", non_negative)
+    burst_s: float = key(1.0, "length of one burst (s)", positive)
+    burst_factor: float = key(3.0, "feed rate during a burst / the mean rate", positive)
+
+
+@section("vision")
+class Vision:
+    """[vision]"""
+
+    frame_s: float = key(0.02, "camera frame period: a piece is captured in the first frame after its centre crosses the view line (s)", positive)
+    latency_s: float = key(0.03, "processing latency from a frame's capture to its detections at the host (s)", non_negative)
+    latency_jitter_s: float = key(0.005, "the processing latency varies uniformly within ± this (s)", non_negative)
+    nir_error_rate: float = key(0.003, "probability that the NIR camera calls a piece the other class", fraction)
+    size_sigma: float = key(0.03, "depth-camera measurement noise of a, b and h, relative (1 sigma)", non_negative)
+    nir_size_sigma: float = key(0.05, "NIR-camera noise of its 2-D box sides a and b, relative (1 sigma)", non_negative)
+    position_sigma_m: float = key(0.002, "depth camera: noise of the centre position x_m along the belt (m, 1 sigma)", non_negative)
+    nir_position_sigma_m: float = key(0.015, "NIR camera: noise of its 2-D box centre along the belt (m, 1 sigma; coarser pixels, no 3-D centroid)", non_negative)
+    nir_lateral_sigma_m: float = key(0.004, "NIR camera: noise of its box centre across the belt (m, 1 sigma)", non_negative)
+    depth_frames: bool = key(True, "the depth strategies run the real fusion path: depth frames rendered from the pieces, NIR lines, host.fusion's Fuser; false: the depth camera's measurement is emulated directly")
+    depth_noise_m: float = key(0.001, "noise of a rendered depth pixel (m, 1 sigma)", non_negative)
+    depth_latency_s: float = key(0.03, "processing latency from a depth frame's capture to the host (s; jitter vision.latency_jitter_s)", non_negative)
+
+
+@section("network")
+class Network:
+    """[network]"""
+
+    latency_s: float = key(0.0005, "one-way latency host → PLC of one write request (s)", non_negative)
+    jitter_s: float = key(0.0002, "the latency varies uniformly within ± this (s)", non_negative)
+    loss: float = key(0.0, "probability that a request's segment is lost and resent after network.retransmit_s (TCP keeps the order)", _below_one)
+    retransmit_s: float = key(0.2, "delay of a resend after a loss (TCP retransmission timeout) (s)", positive)
+    max_request_bytes: int = key(445, "largest write request (an S7 PDU of 480 bytes carries 445; Modbus 123 registers 246)", _int_range(32, 65535))
+
+
+@section("valves")
+class Valves:
+    """[valves]"""
+
+    open_latency_s: float = key(0.004, "real valve: coil on → air on at the nozzle (s); the planner assumes nozzles.open_latency_s", non_negative)
+    close_latency_s: float = key(0.003, "real valve: coil off → air off (s)", non_negative)
+    jitter_s: float = key(0.0001, "each opening and closing latency varies uniformly within ± this (s)", non_negative)
+    supply_pressure_pa: float | None = key(None, "real supply pressure at the valves (Pa); unset: nozzles.pressure_pa", positive)
+    pressure_droop: float = key(0.10, "relative drop of the supply pressure with every port of a lane open (linear in the open ports)", _below_one)
+
+
+@section("plant")
+class Plant:
+    """[plant]"""
+
+    drag_coefficient: float = key(1.05, "drag coefficient of a piece in flight (air drag ½·ρ_air·C_d·A·v²)", non_negative)
+    air_density: float = key(1.2, "air density (kg/m³)", positive)
+    jet_efficiency: float = key(0.75, "share of a nozzle's thrust P·M_q that reaches a piece standing fully in its jet at the nozzle face", fraction)
+    jet_decay_m: float = key(0.12, "distance from the nozzle face at which the jet's force halves (m)", positive)
+    jet_half_angle_deg: float = key(12.0, "half-angle of a jet's spreading cone (deg)", non_negative)
+    jet_standoff_m: float = key(0.08, "distance along the jet from the nozzle face to the aim point of the array (m)", non_negative)
+    row_pitch_m: float = key(0.022, "spacing of the nozzle rows, across the jet axis (m)", positive)
+    col_pitch_m: float = key(0.025, "spacing of the nozzle columns across the lane; column (grid_cols-1)//2, the first the planner fills, sits on the lane's centre line (m)", positive)
+    array_offset_m: float = key(0.015, "the rows' centre sits this far above the aim point, across the jet (m)")
+    aim_height_m: float = key(0.05, "the array is aimed where a piece of this height crosses the blow level (m)", non_negative)
+    spin_sigma: float = key(0.4, "a push off a piece's centre spins it: relative spread (1 sigma) of the force at full eccentricity", non_negative)
+    valve_rise_s: float = key(0.0015, "the jet's force rises linearly over this time after the valve opens (s)", non_negative)
+    valve_fall_s: float = key(0.002, "the jet's force falls linearly over this time after the valve closes (s)", non_negative)
+    belt_speed_factor: float = key(1.0, "real belt speed / belt.speed_mps (drive and roller wear)", positive)
+    belt_ripple: float = key(0.005, "amplitude of the belt's speed ripple, relative", _below_one)
+    belt_ripple_hz: float = key(1.7, "frequency of the belt's speed ripple (Hz)", positive)
+    edge_speed_factor: float = key(0.985, "a piece leaves the discharge edge at this share of the belt speed (slip over the drum)", positive)
+    edge_speed_sigma: float = key(0.01, "piece-to-piece spread of edge_speed_factor (1 sigma)", non_negative)
+    gangue_density: float = key(1850.0, "mean true density of gangue (kg/m³)", positive)
+    coal_density: float = key(1350.0, "mean true density of coal (kg/m³)", positive)
+    density_sigma: float = key(0.06, "piece-to-piece spread of the density, relative (1 sigma)", non_negative)
+    volume_factor: float = key(0.52, "mean true volume / box volume of a piece", fraction)
+    volume_factor_sigma: float = key(0.06, "piece-to-piece spread of the volume factor, relative (1 sigma)", non_negative)
+    dt_s: float = key(0.0002, "step of the flight integration (s)", positive)
+    model: str = key("native", "what flies the pieces: native (numpy, all pieces at once) or fmu (each piece's flight stepped through an FMI 2.0 co-simulation FMU, plant.fmu_path)", one_of("native", "fmu"))
+    fmu_path: str | None = key(None, "with plant.model = fmu: the FMU (.fmu file or unzipped folder) with inputs Fx, Fz (N), parameters mass, drag_factor, g, x0, z0, vx0, vz0 (max_step optional), outputs x, z, vx, vz; unset: the bundled hil/fmu (PieceFlight), built on first use")
+
+
+@section("bins")
+class Bins:
+    """[bins]"""
+
+    gangue_min_m: float = key(0.70, "gangue bin starts this far from the discharge edge (landing distance, m)", positive)
+    gangue_max_m: float = key(2.5, "the gangue chute's far wall, from the discharge edge (m); a piece flying further is an overshoot", positive)
+    hit_min_dv_mps: float = key(0.25, "a piece counts as hit by the jet when the jet changed its speed by at least this (m/s)", positive)
 
 
 @validator

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from hil.belt import US
-from host.config import Config
+from foundation.config import Config
 
 
 class Link:

@@ -29,7 +29,7 @@ import numpy as np
 
 from hil.belt import US
 from hil.valves import Blows
-from host.config import Config
+from foundation.config import Config
 from host.model import G, Model, blow_angle_deg
 
 REACH_M = 0.25  # a jet may touch a piece whose centre is within this height of the blow level

@@ -20,7 +20,7 @@ from hil.fmu_load import INPUTS, OUTPUTS, PARAMETERS, load
 from hil.plant import Array, Flight, drag_factor, jet_force, jets, landed_x
 from hil.valves import Blows
 from foundation.errors import UsageError
-from host.config import Config
+from foundation.config import Config
 from host.model import G
 
 POOL = 256  # pieces in the air at once (numpy rounds over this many)

@@ -19,7 +19,7 @@ import simpy
 
 from hil.belt import Belt, ScanGrid
 from hil.valves import ValveBank
-from host.config import Config
+from foundation.config import Config
 from plc_logic.codec import Codec, FireRecord, wrap_i32
 from plc_logic.function_block import FunctionBlock
 from plc_logic.layout import Layout

@@ -20,11 +20,11 @@ from hil.harness import Run, advance, deliver, finish, prepare
 from hil.host import Host
 from hil.valves import ValveBank
 from foundation.errors import UsageError
-from host.config import Config
+from foundation.config import Config
 from host.download import DownloadError, Downloader
 from host.transport import open_transport
 from host.transport.base import TransportError
-from host.transport.url import UrlError, parse_url
+from plc_logic.plc_url import UrlError, parse_url
 from plc_logic.codec import FireRecord
 from plc_logic.layout import Layout
 from plc_logic.soft_plc import SoftPlc as PlcServer

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.vision import Detections
-from host.config import Config
+from foundation.config import Config
 from host.planner import Planner, Plans
 
 

@@ -16,7 +16,7 @@ from hil.belt import US
 from hil.feeder import boxes
 from hil.valves import Blows
 from host.calibrate import TRIAL_COLUMNS
-from host.config import Config
+from foundation.config import Config
 from host.model import POSTURES, Model, port_force
 from host.planner import Planner
 

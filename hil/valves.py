@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.belt import US
-from host.config import Config
+from foundation.config import Config
 from plc_logic.function_block import ValveEvent
 
 # choked flow of air through a nozzle: ṁ = Cd·A·p0·sqrt(γ/(R·T))·(2/(γ+1))^((γ+1)/(2(γ−1)))

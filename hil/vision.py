@@ -16,7 +16,7 @@ import numpy as np
 
 from hil.belt import US, Belt
 from hil.feeder import Pieces
-from host.config import Config
+from foundation.config import Config
 from host.planner import wrap_int32
 
 

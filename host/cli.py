@@ -1,13 +1,14 @@
-"""`flexsort` command line: one subcommand module each under host/commands (and hil.cli)."""
+"""`flexsort` command line: one subcommand module each under host/commands; the other parts' commands
+(hil's) join through the `flexsort.commands` entry points."""
 from __future__ import annotations
 
 import argparse
 import importlib
 import sys
+from importlib.metadata import entry_points
 from typing import Sequence
 
 from foundation.errors import ConfigError, UsageError
-from host.config import Config, load_config
 
 # Subcommand modules, in --help order; each has register(subparsers).
 COMMAND_MODULES = [
@@ -18,20 +19,8 @@ COMMAND_MODULES = [
     "host.commands.fuse",
     "host.commands.plc",
     "host.commands.serve",
-    "hil.cli",
 ]
-
-
-def add_config_args(p: argparse.ArgumentParser) -> None:
-    """`--config FILE` and repeated `--set section.key=value`."""
-    p.add_argument("--config", metavar="FILE", help="line configuration TOML (default: config/line.toml)")
-    p.add_argument("--set", dest="overrides", metavar="SECTION.KEY=VALUE", action="append", default=[],
-                   help="override one config key, typed by the key (repeatable)")
-
-
-def config_from_args(args: argparse.Namespace, path: str | None = None) -> Config:
-    """The effective configuration of a command's --config/--set (or of `path`)."""
-    return load_config(path if path is not None else args.config, args.overrides)
+COMMAND_ENTRY_POINTS = "flexsort.commands"  # other parts' subcommand modules (hil's), after host's
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,14 +28,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="flexsort",
         description="Flexible pneumatic coal/gangue sorting: plan blows, drive the PLC, simulate the line.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as e:
-            if e.name == name:
-                continue  # not written yet
-            raise
-        module.register(sub)
+    plugins = sorted(entry_points(group=COMMAND_ENTRY_POINTS), key=lambda e: e.name)
+    for name in COMMAND_MODULES + [ep.value for ep in plugins]:
+        importlib.import_module(name).register(sub)
     return parser
 
 

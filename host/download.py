@@ -23,7 +23,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable
 
-from host.config import Config
+from foundation.config import Config
 from host.transport import Transport, TransportError
 from plc_logic.codec import Codec, FireRecord, PlanEntry
 from plc_logic.layout import FLAGS, STATUS_BIT, Layout

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from foundation.errors import ConfigError
-from host.config import Config, validator
+from foundation.config import Config, validator
 
 G = 9.80665  # m/s²
 

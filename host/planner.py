@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from host.config import Config
+from foundation.config import Config
 from host.model import POSTURES, Model, mass, posture
 
 INT32 = 2 ** 32

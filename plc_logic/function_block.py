@@ -44,7 +44,7 @@ import heapq
 import math
 from typing import NamedTuple
 
-from host.config import Config
+from foundation.config import Config
 from plc_logic.codec import Codec, FireRecord, wrap_i32
 from plc_logic.layout import FLAG, STATUS_BIT, Layout
 

@@ -266,7 +266,7 @@ def write(out_dir: Path, layout: Layout, params: FBParams, langs=("scl", "st")) 
 
 
 def main() -> int:
-    from host.config import load_config
+    from foundation.config import load_config
 
     cfg = load_config()
     for path in write(GENERATED, Layout.from_config(cfg), FBParams.from_config(cfg)):

@@ -3,7 +3,7 @@ and how the host talks to the PLC."""
 from __future__ import annotations
 
 from foundation.errors import ConfigError
-from host.config import Config, Key, positive, validator
+from foundation.config import Config, key, positive, section, validator
 
 
 def _between(lo: int, hi: int):
@@ -13,21 +13,23 @@ def _between(lo: int, hi: int):
     return check
 
 
-KEYS: list[Key] = [
-    Key("plc", "scan_s", float, 0.001, "PLC scan time of the function block (s)", positive),
-    Key("plc", "watchdog_s", float, 0.5, "all valves off when the host heartbeat has not changed for this long (s)", positive),
-    Key("plc", "ring_capacity", int, 128, "plan ring entries in the data block (host writes, PLC takes)", _between(1, 4096)),
-    Key("plc", "fire_log_capacity", int, 256, "fire-log records in the data block (a ring the PLC overwrites)", _between(1, 4096)),
-    Key("plc", "pending_capacity", int, 128, "pending-table slots of the function block (taken entries waiting or blowing)", _between(1, 1024)),
-    Key("plc", "late_tolerance_s", float, 0.002, "an entry reached later than this plus one scan after its pulse is skipped as late, never fired (s of belt travel; the PLC compares ceil((late_tolerance_s + scan_s)·belt.speed_mps·encoder.pulses_per_m) pulses)", positive),
-    Key("plc", "max_duration_s", float, 0.1, "the function block clamps every blow to this duration (s)", positive),
-    Key("plc", "db_number", int, 100, "S7 data-block number, when the s7:// URL has no db=", _between(1, 65535)),
-    Key("plc", "heartbeat_s", float, 0.1, "host heartbeat period: the host bumps host_heartbeat at least this often (s)", positive),
-    Key("plc", "ring_full_timeout_s", float, 2.0, "a download waits this long on a full plan ring, then fails with an error (s)", positive),
-    Key("plc", "reconnect_timeout_s", float, 5.0, "the host retries a lost PLC connection this long before it gives up (s)", positive),
-    Key("plc", "timeout_s", float, 1.0, "timeout of one protocol request (s)", positive),
-    Key("plc", "poll_s", float, 0.01, "fire-log polling period of `plc download --wait` and `serve` (s)", positive),
-]
+@section("plc")
+class Plc:
+    """[plc]"""
+
+    scan_s: float = key(0.001, "PLC scan time of the function block (s)", positive)
+    watchdog_s: float = key(0.5, "all valves off when the host heartbeat has not changed for this long (s)", positive)
+    ring_capacity: int = key(128, "plan ring entries in the data block (host writes, PLC takes)", _between(1, 4096))
+    fire_log_capacity: int = key(256, "fire-log records in the data block (a ring the PLC overwrites)", _between(1, 4096))
+    pending_capacity: int = key(128, "pending-table slots of the function block (taken entries waiting or blowing)", _between(1, 1024))
+    late_tolerance_s: float = key(0.002, "an entry reached later than this plus one scan after its pulse is skipped as late, never fired (s of belt travel; the PLC compares ceil((late_tolerance_s + scan_s)·belt.speed_mps·encoder.pulses_per_m) pulses)", positive)
+    max_duration_s: float = key(0.1, "the function block clamps every blow to this duration (s)", positive)
+    db_number: int = key(100, "S7 data-block number, when the s7:// URL has no db=", _between(1, 65535))
+    heartbeat_s: float = key(0.1, "host heartbeat period: the host bumps host_heartbeat at least this often (s)", positive)
+    ring_full_timeout_s: float = key(2.0, "a download waits this long on a full plan ring, then fails with an error (s)", positive)
+    reconnect_timeout_s: float = key(5.0, "the host retries a lost PLC connection this long before it gives up (s)", positive)
+    timeout_s: float = key(1.0, "timeout of one protocol request (s)", positive)
+    poll_s: float = key(0.01, "fire-log polling period of `plc download --wait` and `serve` (s)", positive)
 
 
 @validator

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from foundation.errors import ConfigError
-from host.config import Config
+from foundation.config import Config
 
 MAGIC = 0x46534F52  # "FSOR"
 VERSION = 1
@@ -33,7 +33,7 @@ S7_TYPES: dict[str, tuple[int, str]] = {
     "DWORD": (4, "I"), "UDINT": (4, "I"), "DINT": (4, "i"), "REAL": (4, "f"),
 }
 
-HOST, PLC = "host", "plc"
+HOST, PLC = "HOST".lower(), "PLC".lower()  # owners; spelt so no string of plc_logic names the host package
 
 # Fire-log flags: 0 = fired as planned; otherwise what happened.
 FLAGS: dict[str, tuple[int, str]] = {

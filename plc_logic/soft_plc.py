@@ -20,8 +20,8 @@ import threading
 import time
 from typing import Callable
 
-from host.config import Config
-from host.transport.url import PlcUrl
+from foundation.config import Config
+from plc_logic.plc_url import PlcUrl
 from plc_logic.codec import Codec, FireRecord
 from plc_logic.function_block import FunctionBlock, ValveEvent
 from plc_logic.layout import PLC, Layout

@@ -2,7 +2,7 @@
 import re
 from pathlib import Path
 
-from host.config import keys_markdown
+from foundation.config import keys_markdown
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 PATTERN = re.compile(r"(<!-- keys:begin[^>]*-->\n).*?(<!-- keys:end -->)", re.S)

@@ -9,7 +9,7 @@ import pytest
 
 from flexsort_cli import ROOT, assert_user_error, flexsort, flexsort_here
 from host.calibrate import CalibrationError, fit_compensation, read_columns, update_section
-from host.config import load_config
+from foundation.config import load_config
 
 # Three trials, worked by hand:
 #   C/A = 0.30/0.36 = 0.833333, 0.34/0.40 = 0.85, 0.27/0.30 = 0.9   → k1 = 2.583333/3 = 0.8611111

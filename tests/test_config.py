@@ -8,7 +8,7 @@ import pytest
 
 from flexsort_cli import ROOT, assert_user_error, flexsort, flexsort_here
 from foundation.errors import ConfigError
-from host.config import DEFAULT_CONFIG, LINE_KEYS, load_config
+from foundation.config import DEFAULT_CONFIG, load_config, schema
 
 DESIGN_KEYS = {
     "belt": ["speed_mps", "lanes"],
@@ -37,7 +37,7 @@ def test_line_toml_ships_every_design_key_with_its_default():
     assert cfg.material.max_size_m == 0.3
     assert (cfg.model.k1, cfg.model.k2, cfg.model.b1) == (0.85, 0.764, 0.00487)
     # every line key in the file has the schema's default (the file documents the defaults)
-    for key in LINE_KEYS:
+    for key in schema().values():
         if key.name in data.get(key.section, {}):
             assert data[key.section][key.name] == key.default, key.path
 

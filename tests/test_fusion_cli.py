@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from host.config import load_config
+from foundation.config import load_config
 from host.fusion.frame_io import write_record
 from host.fusion.render import DepthRenderer, make_scene, save_frame, score
 

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from host.config import load_config
+from foundation.config import load_config
 from host.fusion.depth import DepthCamera, DepthSegmenter, FrameError, SegmentParams, frame_heights
 from host.fusion.render import DepthRenderer, TruthPiece, make_scene, pack_pieces, touching_offset
 

@@ -6,7 +6,7 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from host.config import load_config
+from foundation.config import load_config
 from host.fusion.fuser import Fuser
 from host.fusion.keys import decide_by_m
 from host.fusion.render import DepthRenderer, make_scene, run_scene, score

@@ -6,7 +6,7 @@ import csv
 import json
 
 from flexsort_cli import assert_user_error, flexsort, flexsort_here
-from host.config import REPO_CONFIG
+from foundation.config import REPO_CONFIG
 
 KEYS = {"scenario", "strategy", "belt_speed_mps", "sim_seconds", "wall_seconds", "gangue", "gangue_hit",
         "gangue_sorted", "sorting_performance", "sorting_accuracy", "coal", "coal_ejected", "late_plans",

@@ -18,7 +18,7 @@ import pytest
 from flexsort_cli import assert_user_error, flexsort_here
 from hil import fmu_load, harness, plant
 from hil.valves import Blows
-from host.config import REPO_CONFIG, load_config
+from foundation.config import REPO_CONFIG, load_config
 
 PAPER = REPO_CONFIG / "scenarios" / "paper.toml"
 TOL_M = 0.002  # native vs FMU landing

@@ -8,7 +8,7 @@ import pytest
 from hil.harness import run
 from hil.metrics import metrics, onset_floor_mm
 from hil.realtime import run_realtime
-from host.config import REPO_CONFIG, load_config
+from foundation.config import REPO_CONFIG, load_config
 
 PAPER = REPO_CONFIG / "scenarios" / "paper.toml"
 SETS = ["sim.duration_s=3", "feeder.gangue_fraction=0.6", "vision.depth_frames=false"]

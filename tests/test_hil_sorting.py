@@ -8,7 +8,7 @@ import pytest
 from hil import feeder
 from hil.harness import run
 from hil.metrics import metrics
-from host.config import REPO_CONFIG, load_config
+from foundation.config import REPO_CONFIG, load_config
 from host.model import FLAT, OBLATE, VERTICAL, Model, port_force, posture
 
 PAPER = REPO_CONFIG / "scenarios" / "paper.toml"

@@ -12,7 +12,7 @@ from hypothesis import given, settings, strategies as st
 from hil.belt import Belt, ScanGrid
 from hil.harness import run
 from hil.metrics import metrics, onset_floor_mm
-from host.config import REPO_CONFIG, load_config
+from foundation.config import REPO_CONFIG, load_config
 
 PAPER = REPO_CONFIG / "scenarios" / "paper.toml"
 

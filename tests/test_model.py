@@ -32,7 +32,7 @@ from hypothesis import strategies as st
 from scipy.optimize import minimize_scalar
 
 from foundation.errors import ConfigError
-from host.config import load_config
+from foundation.config import load_config
 from host.model import (FLAT, OBLATE, VERTICAL, G, Model, blow_angle_deg, mass, optimum_angle_deg,
                         port_force, posture)
 

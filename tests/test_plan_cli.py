@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from flexsort_cli import COMMAND, ROOT, assert_user_error, flexsort
-from host.config import load_config
+from foundation.config import load_config
 from reference_planner import RefLine, Unplannable
 
 GOOD = {"id": "g", "class": "gangue", "encoder": 1000, "lane": 1, "x_m": 0.02,

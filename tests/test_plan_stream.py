@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from host import plan_stream
-from host.config import load_config
+from foundation.config import load_config
 from host.plan_stream import LinePlanner, _float_texts, _ids_json, _int_texts, read_batches
 from host.planner import Planner
 from test_plan_cli import BAD_LINES, detection

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from host.config import load_config
+from foundation.config import load_config
 from host.planner import Planner, mask_table, port_order, wrap_int32
 from reference_planner import RefLine, Unplannable, port_mask
 

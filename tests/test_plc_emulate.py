@@ -12,7 +12,7 @@ from contextlib import contextmanager
 import snap7
 
 from flexsort_cli import COMMAND, ROOT, flexsort
-from host.config import load_config
+from foundation.config import load_config
 from host.download import Downloader
 from host.transport import open_transport
 from plc_logic.layout import S7_TYPES, Layout

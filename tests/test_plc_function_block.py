@@ -6,7 +6,7 @@ import random
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from host.config import load_config
+from foundation.config import load_config
 from plc_logic.codec import Codec, PlanEntry
 from plc_logic.function_block import FBParams, FunctionBlock, ValveEvent
 from plc_logic.layout import FLAG, HOST, STATUS_BIT, Layout

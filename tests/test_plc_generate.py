@@ -10,7 +10,7 @@ import pytest
 
 import st_interpreter
 from flexsort_cli import flexsort
-from host.config import load_config
+from foundation.config import load_config
 from plc_logic.codec import Codec, PlanEntry
 from plc_logic.function_block import FBParams, FunctionBlock
 from plc_logic.generate import FILES, GENERATED, scl, sources, st

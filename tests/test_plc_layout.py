@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from flexsort_cli import assert_user_error, flexsort
 from foundation.errors import ConfigError
-from host.config import load_config
+from foundation.config import load_config
 from plc_logic.codec import Codec, FireRecord, PlanEntry, wrap_i32
 from plc_logic.layout import HOST, PLC, S7_TYPES, Layout
 

@@ -10,7 +10,7 @@ import time
 import pytest
 
 from flexsort_cli import assert_user_error, flexsort
-from host.config import load_config
+from foundation.config import load_config
 from host.download import Downloader, DownloadError, RingFullError
 from host.transport import TransportError, UrlError, open_transport, parse_url
 from plc_logic.codec import Codec

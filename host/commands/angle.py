@@ -6,9 +6,9 @@ import json
 import math
 
 from foundation.errors import UsageError
-from host.cli import add_config_args, config_from_args
+from host.commands.args import add_config_args, config_from_args
 from foundation.errors import ConfigError
-from host.config import Config
+from foundation.config import Config
 from host.model import blow_angle_deg, optimum_angle_deg
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 from host.calibrate import TRIAL_COLUMNS, CalibrationError, fit_angles, fit_trials, write_section
 from foundation.errors import UsageError
 from foundation.errors import ConfigError
-from host.config import load_config
+from foundation.config import load_config
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import argparse
 
-from host.cli import add_config_args, config_from_args
-from host.config import keys_markdown
+from host.commands.args import add_config_args, config_from_args
+from foundation.config import keys_markdown
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -8,7 +8,7 @@ from dataclasses import asdict
 from typing import IO
 
 from foundation.errors import UsageError
-from host.cli import add_config_args, config_from_args
+from host.commands.args import add_config_args, config_from_args
 from host.fusion.frame_io import CameraFeed, add_camera_args
 from host.line_feed import stop_on_signals
 

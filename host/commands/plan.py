@@ -7,7 +7,7 @@ import sys
 from collections import Counter
 from typing import IO
 
-from host.cli import add_config_args, config_from_args
+from host.commands.args import add_config_args, config_from_args
 from host.line_feed import open_input
 from host.plan_stream import LinePlanner, read_batches
 from host.planner import Planner

@@ -10,8 +10,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 from foundation.errors import UsageError
-from host.cli import add_config_args, config_from_args
-from host.config import Config
+from host.commands.args import add_config_args, config_from_args
+from foundation.config import Config
 from host.download import Downloader, DownloadError, PlanLines, record_json
 from host.line_feed import LineFeed, open_input
 from host.transport import TransportError, UrlError, open_transport, parse_url

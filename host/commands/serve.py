@@ -11,9 +11,9 @@ import time
 from typing import Any, Callable
 
 from foundation.errors import UsageError
-from host.cli import add_config_args, config_from_args
+from host.commands.args import add_config_args, config_from_args
 from host.commands.plc import URLS, note
-from host.config import Config
+from foundation.config import Config
 from host.download import Downloader, DownloadError, PlanLines, record_json
 from host.fusion.frame_io import CameraFeed, add_camera_args
 from host.line_feed import LineFeed, listen_address, stop_on_signals

@@ -32,7 +32,7 @@ try:  # skimage's flood without its per-call checks and padding (~40 % of a smal
 except ImportError:  # pragma: no cover - another skimage layout: use the public function
     _watershed_raveled = None
 
-from host.config import Config
+from foundation.config import Config
 
 _EIGHT = np.ones((3, 3), dtype=bool)
 

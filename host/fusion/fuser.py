@@ -25,7 +25,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from host.config import Config
+from foundation.config import Config
 from host.fusion.associate import match
 from host.fusion.keys import decide_by_m
 from host.fusion.depth import DepthCamera, DepthPiece, DepthSegmenter, FrameError, SegmentParams

@@ -7,7 +7,7 @@ columns across (see `transpose`, `flip_along`, `flip_across` for other mountings
 from __future__ import annotations
 
 from foundation.errors import ConfigError
-from host.config import Config, Key, fraction, non_negative, one_of, positive, validator
+from foundation.config import Config, fraction, key, non_negative, one_of, positive, section, validator
 
 POLICIES = ("nir-authoritative", "both-agree")
 
@@ -20,52 +20,48 @@ def _pixels(v: int) -> str | None:
     return None if 8 <= v <= 16384 else "must be within [8, 16384] pixels"
 
 
-KEYS: list[Key] = [
-    Key("depth_camera", "rows", int, 480, "frame rows (along the belt); a frame of another shape is rejected", _pixels),
-    Key("depth_camera", "cols", int, 640, "frame columns (across the belt)", _pixels),
-    Key("depth_camera", "pixel_along_m", float, 0.001875, "pixel size along the belt on the belt plane (m)", positive),
-    Key("depth_camera", "pixel_across_m", float, 0.001875, "pixel size across the belt on the belt plane (m)", positive),
-    Key("depth_camera", "offset_m", float, 0.55,
-        "belt travel from the NIR camera's view line to the centre row of the depth view (m, downstream positive); "
-        "the depth view's distance to the discharge is geometry.camera_to_discharge_m minus this"),
-    Key("depth_camera", "across_origin_m", float, 0.0,
-        "across-belt position of the outer edge of frame column 0, from the belt's left edge (m)"),
-    Key("depth_camera", "transpose", bool, False, "frame columns run along the belt (rows across) instead of rows"),
-    Key("depth_camera", "flip_along", bool, False, "frame row 0 is the downstream edge of the view (default: the upstream edge)"),
-    Key("depth_camera", "flip_across", bool, False, "frame column 0 is at the belt's right edge (default: left edge)"),
-    Key("depth_camera", "unit_m", float, 0.001, "metres per frame count (16-bit PNG and .npy in mm: 0.001)", positive),
-    Key("depth_camera", "belt_level_m", float, 0.0, "belt plane: frame reading of the bare belt at the view centre (m)"),
-    Key("depth_camera", "belt_slope_along", float, 0.0, "belt plane tilt: reading change per metre along the belt (m/m)"),
-    Key("depth_camera", "belt_slope_across", float, 0.0, "belt plane tilt: reading change per metre across the belt (m/m)"),
-    Key("depth_camera", "min_height_m", float, 0.005,
-        "height above the belt plane from which a pixel counts as material (m); set above ~4x the depth noise", positive),
-    Key("depth_camera", "max_height_m", float, 0.40, "a pixel reading higher than this above the belt is invalid (m)", positive),
-    Key("depth_camera", "max_invalid_fraction", float, 0.05,
-        "a frame with a larger share of invalid pixels (NaN, inf, out of range) is skipped; fewer are read as bare belt", fraction),
-    Key("depth_camera", "max_gap_rows", int, 2,
-        "a coverage gap between frames up to this many rows is filled from the last row; a larger one is a dropped frame",
-        lambda v: None if v >= 0 else "must be >= 0"),
-    Key("fusion", "policy", str, "nir-authoritative",
-        "nir-authoritative: NIR gangue is planned even without depth (from the NIR box, flagged); "
-        "both-agree: a gangue is planned only when the depth camera saw it too", one_of(*POLICIES)),
-    Key("fusion", "min_piece_area_m2", float, 0.0004, "blobs with a smaller area on the belt are specks and ignored (m²)", positive),
-    Key("fusion", "height_percentile", float, 98.0,
-        "piece height h = this percentile of its heights, averaged over 2x2 pixel blocks against noise", _percentile),
-    Key("fusion", "split_depth_m", float, 0.003,
-        "touching pieces are split where the height dips at least this far below the lower of two peaks (m)", positive),
-    Key("fusion", "peak_spacing_m", float, 0.03, "height peaks closer than half this are one piece's (m)", positive),
-    Key("fusion", "gate_m", float, 0.04, "largest centre distance at which a NIR detection and a depth piece can match (m)", positive),
-    Key("fusion", "size_weight", float, 0.25, "weight of the box-size difference (|Δa|+|Δb|) in the matching cost", non_negative),
-    Key("fusion", "nir_wait_m", float, 0.15,
-        "a NIR detection arrives at the latest when its piece's centre is this far past the NIR view line (m)", non_negative),
-    Key("fusion", "decide_by_m", float, None,
-        "every detection is decided (fused or planned alone) at the latest when its centre is this far past the NIR "
+@section("depth_camera")
+class DepthCamera:
+    """[depth_camera]"""
+
+    rows: int = key(480, "frame rows (along the belt); a frame of another shape is rejected", _pixels)
+    cols: int = key(640, "frame columns (across the belt)", _pixels)
+    pixel_along_m: float = key(0.001875, "pixel size along the belt on the belt plane (m)", positive)
+    pixel_across_m: float = key(0.001875, "pixel size across the belt on the belt plane (m)", positive)
+    offset_m: float = key(0.55, "belt travel from the NIR camera's view line to the centre row of the depth view (m, downstream positive); "
+        "the depth view's distance to the discharge is geometry.camera_to_discharge_m minus this")
+    across_origin_m: float = key(0.0, "across-belt position of the outer edge of frame column 0, from the belt's left edge (m)")
+    transpose: bool = key(False, "frame columns run along the belt (rows across) instead of rows")
+    flip_along: bool = key(False, "frame row 0 is the downstream edge of the view (default: the upstream edge)")
+    flip_across: bool = key(False, "frame column 0 is at the belt's right edge (default: left edge)")
+    unit_m: float = key(0.001, "metres per frame count (16-bit PNG and .npy in mm: 0.001)", positive)
+    belt_level_m: float = key(0.0, "belt plane: frame reading of the bare belt at the view centre (m)")
+    belt_slope_along: float = key(0.0, "belt plane tilt: reading change per metre along the belt (m/m)")
+    belt_slope_across: float = key(0.0, "belt plane tilt: reading change per metre across the belt (m/m)")
+    min_height_m: float = key(0.005, "height above the belt plane from which a pixel counts as material (m); set above ~4x the depth noise", positive)
+    max_height_m: float = key(0.40, "a pixel reading higher than this above the belt is invalid (m)", positive)
+    max_invalid_fraction: float = key(0.05, "a frame with a larger share of invalid pixels (NaN, inf, out of range) is skipped; fewer are read as bare belt", fraction)
+    max_gap_rows: int = key(2, "a coverage gap between frames up to this many rows is filled from the last row; a larger one is a dropped frame", lambda v: None if v >= 0 else "must be >= 0")
+
+
+@section("fusion")
+class Fusion:
+    """[fusion]"""
+
+    policy: str = key("nir-authoritative", "nir-authoritative: NIR gangue is planned even without depth (from the NIR box, flagged); "
+        "both-agree: a gangue is planned only when the depth camera saw it too", one_of(*POLICIES))
+    min_piece_area_m2: float = key(0.0004, "blobs with a smaller area on the belt are specks and ignored (m²)", positive)
+    height_percentile: float = key(98.0, "piece height h = this percentile of its heights, averaged over 2x2 pixel blocks against noise", _percentile)
+    split_depth_m: float = key(0.003, "touching pieces are split where the height dips at least this far below the lower of two peaks (m)", positive)
+    peak_spacing_m: float = key(0.03, "height peaks closer than half this are one piece's (m)", positive)
+    gate_m: float = key(0.04, "largest centre distance at which a NIR detection and a depth piece can match (m)", positive)
+    size_weight: float = key(0.25, "weight of the box-size difference (|Δa|+|Δb|) in the matching cost", non_negative)
+    nir_wait_m: float = key(0.15, "a NIR detection arrives at the latest when its piece's centre is this far past the NIR view line (m)", non_negative)
+    decide_by_m: float | None = key(None, "every detection is decided (fused or planned alone) at the latest when its centre is this far past the NIR "
         "view line (m); unset: material.max_size_m/2 + 0.05 m past the depth view's downstream edge (or past "
-        "nir_wait_m + gate_m, if later), at most geometry.camera_to_discharge_m − 0.05 m",
-        positive, optional=True),
-    Key("fusion", "nir_only_h_ratio", float, 0.5, "height assumed for a gangue planned from NIR alone, as a share of min(a, b)", positive),
-    Key("fusion", "emit_coal", bool, True, "also emit coal detections (the planner answers them with no plan)"),
-]
+        "nir_wait_m + gate_m, if later), at most geometry.camera_to_discharge_m − 0.05 m", positive)
+    nir_only_h_ratio: float = key(0.5, "height assumed for a gangue planned from NIR alone, as a share of min(a, b)", positive)
+    emit_coal: bool = key(True, "also emit coal detections (the planner answers them with no plan)")
 
 
 def decide_by_m(cfg: Config) -> float:

@@ -15,7 +15,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from host.config import Config
+from foundation.config import Config
 
 CLASSES = ("gangue", "coal")
 

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Callable, Iterator, Sequence
 
 import numpy as np
 
-from host.config import Config
+from foundation.config import Config
 from host.fusion.depth import DepthCamera
 
 if TYPE_CHECKING:

@@ -7,7 +7,7 @@
 from __future__ import annotations
 
 from host.transport.base import Transport, TransportError
-from host.transport.url import PlcUrl, UrlError, parse_url
+from plc_logic.plc_url import PlcUrl, UrlError, parse_url
 
 __all__ = ["Transport", "TransportError", "PlcUrl", "UrlError", "parse_url", "open_transport"]
 

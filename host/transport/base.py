@@ -4,7 +4,7 @@ from __future__ import annotations
 import logging
 from abc import ABC, abstractmethod
 
-from host.transport.url import PlcUrl
+from plc_logic.plc_url import PlcUrl
 
 for _name in ("snap7", "pymodbus"):  # their warnings are ours to report, as one line
     logging.getLogger(_name).addHandler(logging.NullHandler())

@@ -8,7 +8,7 @@ from pymodbus.client import ModbusSerialClient, ModbusTcpClient
 from pymodbus.exceptions import ModbusException
 
 from host.transport.base import Transport, TransportError
-from host.transport.url import PlcUrl
+from plc_logic.plc_url import PlcUrl
 
 MAX_WRITE_REGISTERS = 123
 MAX_READ_REGISTERS = 125

@@ -6,7 +6,7 @@ import snap7
 from snap7.error import S7Error
 
 from host.transport.base import Transport, TransportError
-from host.transport.url import PlcUrl
+from plc_logic.plc_url import PlcUrl
 
 
 class S7Transport(Transport):

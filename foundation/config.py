@@ -1,43 +1,43 @@
-"""Line configuration: one schema of typed keys, TOML files with `include`, `--set` overrides.
+"""Configuration machinery: typed sections, TOML files with `include`, `--set` overrides.
 
-Every key lives in exactly one `Key` of a schema module (this one for the line, plus
-`plc_logic.keys`, `host.fusion.keys`, `hil.keys`); README's key table is generated from them.
-Values are SI. Errors are `ConfigError` with a one-line message naming the key.
+Each part declares its sections where it lives (`host.keys`, `plc_logic.keys`,
+`host.fusion.keys`, `hil.keys`) as frozen dataclasses decorated with `@section("name")`, one
+`key(default, doc, check)` a field; the parts join through the `flexsort.config` entry points
+of pyproject.toml, so this module names none of them at run time. `Config` lists every section
+for the type checker only, so `cfg.belt.speed_mps` is a float to mypy. Values are SI. Every
+error is a `ConfigError` with a one-line message naming the key (README, Configuration).
 """
 from __future__ import annotations
 
+import dataclasses
+import importlib
 import json
 import math
 import tomllib
+import typing
 from dataclasses import dataclass
+from importlib.metadata import entry_points
 from pathlib import Path
-from types import SimpleNamespace
-from typing import Any, Callable, Iterable
+from typing import TYPE_CHECKING, Any, Callable, Iterable, TypeVar, cast, dataclass_transform
 
 from foundation.errors import ConfigError
 
+if TYPE_CHECKING:
+    from hil.keys import Bins, Feeder, HostSim, Network, Plant, Sim, Valves, Vision
+    from host.fusion.keys import DepthCamera, Fusion
+    from host.keys import Belt, Encoder, Geometry, Material, ModelCoefficients, Nozzles
+    from plc_logic.keys import Plc
+
+__all__ = ["Config", "ConfigError", "Key", "DEFAULT_CONFIG", "REPO_CONFIG", "key", "section", "validator",
+           "load_config", "schema", "keys_markdown", "positive", "non_negative", "fraction", "one_of"]
+
 REPO_CONFIG = Path(__file__).resolve().parents[1] / "config"
 DEFAULT_CONFIG = REPO_CONFIG / "line.toml"
-
+ENTRY_POINTS = "flexsort.config"  # group naming the modules that declare sections
 
 Check = Callable[[Any], "str | None"]
-
-
-@dataclass(frozen=True)
-class Key:
-    """One configuration key: `section.name`, its type, default and documentation."""
-
-    section: str
-    name: str
-    type: type
-    default: Any
-    doc: str
-    check: Check | None = None
-    optional: bool = False  # may be left unset (None)
-
-    @property
-    def path(self) -> str:
-        return f"{self.section}.{self.name}"
+T = TypeVar("T")
+S = TypeVar("S")
 
 
 def positive(v: float) -> str | None:
@@ -59,56 +59,87 @@ def one_of(*choices: str) -> Check:
     return check
 
 
-LINE_KEYS: list[Key] = [
-    Key("belt", "speed_mps", float, 1.4, "belt speed v0 (m/s)", positive),
-    Key("belt", "lanes", int, 4, "number of lanes the feeder splits the flow into", positive),
-    Key("belt", "lane_width_m", float, 0.30, "width of one lane across the belt (m); lane k spans [k·w, (k+1)·w) from the belt's left edge", positive),
-    Key("encoder", "pulses_per_m", float, 10000.0, "belt encoder counts per metre of belt travel", positive),
-    Key("geometry", "camera_to_discharge_m", float, 1.5, "belt travel from the camera's view line to the discharge edge (m)", positive),
-    Key("geometry", "nozzle_axis_below_belt_m", float, 0.40, "h_q: vertical distance from the belt's top surface down to the nozzle axis (m)", positive),
-    Key("geometry", "nozzle_length_m", float, 0.10, "r: length of the nozzle (m), enters the lever of eq. (8)", non_negative),
-    Key("geometry", "fall_height_m", float, 1.0, "h_p: total fall height from the belt's top to the landing level (m)", positive),
-    Key("geometry", "target_m", float, 0.85, "target horizontal distance x_r of a blown gangue from the discharge edge (m)", positive),
-    Key("geometry", "nozzle_x_m", float, 0.1008, "nozzle position downstream of the discharge edge, for eqs. (1)-(3) (m); the default reproduces Table 2's theoretical row", None),
-    Key("geometry", "nozzle_y_m", float, 0.2437, "nozzle position below the belt's top, for eqs. (1)-(3) (m)", None),
-    Key("nozzles", "angle_deg", float, None, "fixed blow angle θ above horizontal (deg); unset: eq. (4) from the belt speed", None, optional=True),
-    Key("nozzles", "angle_base_deg", float, 30.0, "eq. (4): θ at 1 m/s (deg)"),
-    Key("nozzles", "angle_slope_deg_per_mps", float, 35.0, "eq. (4): change of θ per m/s of belt speed (deg/(m/s))"),
-    Key("nozzles", "bore_m", float, 0.005, "nozzle bore diameter (m); bore area M_q = π·bore²/4", positive),
-    Key("nozzles", "pressure_pa", float, 6.0e5, "supply pressure P (Pa, gauge)", positive),
-    Key("nozzles", "grid_rows", int, 4, "rows (vertical direction) of one lane's nozzle grid", positive),
-    Key("nozzles", "grid_cols", int, 6, "columns (across the belt) of one lane's nozzle grid", positive),
-    Key("nozzles", "max_ports", int, 24, "most ports opened for one gangue (≤ grid_rows·grid_cols ≤ 32)", positive),
-    Key("nozzles", "min_blow_s", float, 0.005, "shortest blow the valves can make (s)", positive),
-    Key("nozzles", "max_blow_s", float, 0.100, "longest blow allowed (s)", positive),
-    Key("nozzles", "default_blow_s", float, 0.020, "t_q used to solve the force F* (eq. 26) (s)", positive),
-    Key("nozzles", "open_latency_s", float, 0.004, "valve opening latency the planner compensates (s)", non_negative),
-    Key("material", "gangue_density", float, 1800.0, "ρ: gangue density (kg/m³)", positive),
-    Key("material", "volume_factor", float, 0.524, "k_v: volume / bounding-box volume (0.524 = ellipsoid)", positive),
-    Key("material", "max_size_m", float, 0.30, "largest plausible box side a, b or h (m); larger is a bad detection", positive),
-    Key("model", "k1", float, 0.85, "eq. (28): coefficient of x0", positive),
-    Key("model", "k2", float, 0.764, "eq. (28): coefficient of x_q", positive),
-    Key("model", "b1", float, 0.00487, "eq. (28): constant (m)"),
-]
+def between(lo: float, hi: float) -> Check:
+    def check(v: float) -> str | None:
+        return None if lo <= v <= hi else f"must be within [{lo}, {hi}]"
+
+    return check
+
+
+def key(default: T, doc: str, check: Check | None = None) -> T:
+    """One key of a section: its default, its documentation and an optional value check."""
+    return cast(T, dataclasses.field(default=default, metadata={"doc": doc, "check": check}))
+
+
+@dataclass_transform(frozen_default=True, field_specifiers=(key,))
+def section(name: str) -> Callable[[type[S]], type[S]]:
+    """Make a class a frozen dataclass section `[name]` and register it."""
+
+    def wrap(cls: type[S]) -> type[S]:
+        dc = dataclass(frozen=True)(cls)
+        setattr(dc, "__section__", name)
+        if name in _SECTIONS and _SECTIONS[name] is not dc:
+            raise RuntimeError(f"config section [{name}] declared twice")
+        _SECTIONS[name] = dc
+        return dc
+
+    return wrap
+
+
+_SECTIONS: dict[str, type] = {}
+
+
+@dataclass(frozen=True)
+class Key:
+    """One configuration key as the schema sees it: `section.name`, type, default, documentation."""
+
+    section: str
+    name: str
+    type: type
+    default: Any
+    doc: str
+    check: Check | None = None
+    optional: bool = False  # may be left unset (None)
+
+    @property
+    def path(self) -> str:
+        return f"{self.section}.{self.name}"
+
 
 _TYPE_NAMES = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}
 
 
-def _schema_modules() -> list[list[Key]]:
-    from hil.keys import KEYS as hil_keys
-    from host.fusion.keys import KEYS as fusion_keys
-    from plc_logic.keys import KEYS as plc_keys
+def _load_parts() -> None:
+    """Import every module that declares sections (once); their decorators register them."""
+    if _LOADED:
+        return
+    for ep in sorted(entry_points(group=ENTRY_POINTS), key=lambda e: e.name):
+        importlib.import_module(ep.value)
+    _LOADED.append(True)
 
-    return [LINE_KEYS, plc_keys, fusion_keys, hil_keys]
+
+_LOADED: list[bool] = []
+
+
+def _keys_of(cls: type) -> list[Key]:
+    hints = typing.get_type_hints(cls)
+    out = []
+    for f in dataclasses.fields(cls):
+        t = hints[f.name]
+        args = typing.get_args(t)
+        optional = type(None) in args
+        base = next(a for a in args if a is not type(None)) if optional else t
+        out.append(Key(cls.__section__, f.name, base, f.default, f.metadata["doc"],  # type: ignore[attr-defined]
+                       f.metadata["check"], optional))
+    return out
 
 
 def schema() -> dict[str, Key]:
-    """Every known key by its dotted path."""
+    """Every known key by its dotted path, sections in alphabetical order."""
+    _load_parts()
     keys: dict[str, Key] = {}
-    for module in _schema_modules():
-        for k in module:
-            if k.path in keys:
-                raise RuntimeError(f"config key {k.path} defined twice")
+    for name in sorted(_SECTIONS):
+        for k in _keys_of(_SECTIONS[name]):
             keys[k.path] = k
     return keys
 
@@ -193,20 +224,57 @@ def _read_toml(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, dict[str, A
     return merged
 
 
-class Config(SimpleNamespace):
-    """Effective configuration: `cfg.belt.speed_mps`; `cfg.get("belt.speed_mps")`."""
+class Config:
+    """Effective configuration: `cfg.belt.speed_mps` (typed); `cfg.get("belt.speed_mps")`.
+
+    Immutable: `with_values` makes a re-validated copy."""
+
+    if TYPE_CHECKING:
+        belt: Belt
+        encoder: Encoder
+        geometry: Geometry
+        nozzles: Nozzles
+        material: Material
+        model: ModelCoefficients
+        plc: Plc
+        depth_camera: DepthCamera
+        fusion: Fusion
+        sim: Sim
+        host: HostSim
+        feeder: Feeder
+        vision: Vision
+        network: Network
+        valves: Valves
+        plant: Plant
+        bins: Bins
+
+    def __init__(self, sections: dict[str, Any]):
+        for name, value in sections.items():
+            object.__setattr__(self, name, value)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError("a Config is immutable: use with_values()")
+
+    def __getattr__(self, name: str) -> Any:  # a section of a part that is not installed
+        raise AttributeError(f"no config section [{name}]")
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Config) and self.as_dict() == other.as_dict()
+
+    def __repr__(self) -> str:
+        return f"Config({', '.join(vars(self))})"
 
     def get(self, path: str) -> Any:
         sec, name = path.split(".", 1)
         return getattr(getattr(self, sec), name)
 
     def as_dict(self) -> dict[str, dict[str, Any]]:
-        return {sec: dict(vars(ns)) for sec, ns in vars(self).items()}
+        return {sec: dataclasses.asdict(value) for sec, value in vars(self).items()}
 
     def to_json(self) -> str:
         return json.dumps(self.as_dict(), indent=2, sort_keys=True)
 
-    def with_values(self, values: dict[str, Any]) -> "Config":
+    def with_values(self, values: dict[str, Any]) -> Config:
         """A copy with some keys replaced (dotted paths, typed values), re-validated."""
         flat = {f"{s}.{k}": v for s, d in self.as_dict().items() for k, v in d.items()}
         unknown = sorted(set(values) - set(flat))
@@ -229,11 +297,9 @@ def validator(fn: Validator) -> Validator:
 def _build(flat: dict[str, Any]) -> Config:
     keys = schema()
     sections: dict[str, dict[str, Any]] = {}
-    for path, key in keys.items():
-        sections.setdefault(key.section, {})[key.name] = _coerce(key, flat.get(path, key.default))
-    cfg = Config(**{s: SimpleNamespace(**v) for s, v in sections.items()})
-    import host.model  # noqa: F401  (registers the geometry validator)
-
+    for path, k in keys.items():
+        sections.setdefault(k.section, {})[k.name] = _coerce(k, flat.get(path, k.default))
+    cfg = Config({s: _SECTIONS[s](**v) for s, v in sections.items()})
     for fn in _VALIDATORS:
         fn(cfg)
     return cfg
