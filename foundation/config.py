@@ -18,7 +18,7 @@ import typing
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Iterable, TypeVar, cast, dataclass_transform
+from typing import TYPE_CHECKING, Any, Callable, Iterable, TypeVar, dataclass_transform
 
 from foundation.errors import ConfigError
 
@@ -68,7 +68,8 @@ def between(lo: float, hi: float) -> Check:
 
 def key(default: T, doc: str, check: Check | None = None) -> T:
     """One key of a section: its default, its documentation and an optional value check."""
-    return cast(T, dataclasses.field(default=default, metadata={"doc": doc, "check": check}))
+    field: T = dataclasses.field(default=default, metadata={"doc": doc, "check": check})
+    return field
 
 
 @dataclass_transform(frozen_default=True, field_specifiers=(key,))
@@ -77,7 +78,7 @@ def section(name: str) -> Callable[[type[S]], type[S]]:
 
     def wrap(cls: type[S]) -> type[S]:
         dc = dataclass(frozen=True)(cls)
-        setattr(dc, "__section__", name)
+        dc.__section__ = name  # type: ignore[attr-defined]
         if name in _SECTIONS and _SECTIONS[name] is not dc:
             raise RuntimeError(f"config section [{name}] declared twice")
         _SECTIONS[name] = dc
