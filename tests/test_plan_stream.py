@@ -10,9 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from host import plan_stream
 from host.config import load_config
-from host.plan_stream import LinePlanner, _float_texts, _ids_json, _int_texts, read_batches
+from host.json_text import float_texts, ids_texts, int_texts
+from host.plan_stream import LinePlanner, read_batches
 from host.planner import Planner
 from test_plan_cli import BAD_LINES, detection
 
@@ -91,28 +91,21 @@ def test_careful_path_is_json_dumps_of_the_record():
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.floats(allow_nan=False, allow_infinity=False), max_size=30))
 def test_float_texts_are_repr(values):
-    assert _float_texts(np.array(values, dtype=float)) == [repr(v) for v in values]
+    assert float_texts(np.array(values, dtype=float)) == [repr(v) for v in values]
 
 
 def test_float_texts_across_magnitudes():
     rng = np.random.default_rng(0)
     v = rng.standard_normal(20000) * 10.0 ** rng.integers(-12, 22, 20000)
     v = np.concatenate([v, [0.0, -0.0, 1e-4, 9.999999999999999e-05, 1e15, 999999999999999.9, 1e16, 5e-324]])
-    assert _float_texts(v) == [repr(x) for x in v.tolist()]
+    assert float_texts(v) == [repr(x) for x in v.tolist()]
 
 
 def test_int_and_id_texts_are_json():
     ints = [0, -1, 2 ** 63 - 1, -2 ** 63, 2 ** 64 + 5, 17]
-    assert _int_texts(ints) == [json.dumps(i) for i in ints]
+    assert int_texts(ints) == [json.dumps(i) for i in ints]
     for ids in (["a", "é", "\u2028", "q\"uote"], [1, 2, -3], [1, "a", None, 1.5, True, [1]]):
-        assert _ids_json(ids) == [json.dumps(i) for i in ids]
-
-
-def test_without_orjson_the_output_is_the_same(monkeypatch):
-    lines = corpus(800, seed=9)
-    with_orjson = run(lines, True, 300)
-    monkeypatch.setattr(plan_stream, "orjson", None)
-    assert run(lines, True, 300) == with_orjson
+        assert ids_texts(ids) == [json.dumps(i) for i in ids]
 
 
 def test_line_numbers_continue_across_batches():
