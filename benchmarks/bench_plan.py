@@ -2,10 +2,11 @@
 
 Baseline: per line json.loads, checks, the scalar model with scipy's brentq for the force and
 for the blow time (tests/reference_planner.py), json.dumps. Both plan the same JSON lines in
-this one run. Targets (issue 2): at least 10x the baseline's lines/s; a lone line written to a
-running `flexsort plan` answered in under 10 ms.
+this one run. Targets (README "### `flexsort plan`"): `flexsort plan FILE` on 240 000 gangue
+lines, start-up included, at least 10x the baseline's lines/s; a lone line written to the stdin
+pipe of a running `flexsort plan` answered within 10 ms at the 95th percentile.
 
-    .venv/bin/python benchmarks/bench_plan.py [--lines N] [--baseline-lines N] [--lone N]
+    .venv/bin/python benchmarks/bench_plan.py [--lines N] [--mixed] [--baseline-lines N] [--lone N]
 """
 from __future__ import annotations
 
@@ -33,15 +34,15 @@ from host.planner import Planner  # noqa: E402
 from reference_planner import RefLine, plan_line  # noqa: E402
 
 
-def detections(n: int, seed: int = 1) -> list[str]:
-    """n detection lines: 75 % gangue, 20 % coal, 5 % bad lines."""
+def detections(n: int, seed: int = 1, mixed: bool = True) -> list[str]:
+    """n detection lines: 75 % gangue, 20 % coal, 5 % bad lines (not `mixed`: all gangue)."""
     rng = np.random.default_rng(seed)
     out = []
     encoder = 0
     for k in range(n):
         encoder += int(rng.integers(50, 500))
         lane = int(rng.integers(0, 4))
-        r = rng.random()
+        r = rng.random() if mixed else 0.5
         if r < 0.20:
             out.append(json.dumps({"id": k, "class": "coal", "encoder": encoder, "lane": lane,
                                    "x_m": 0.0, "a_m": 0.1, "b_m": 0.1, "h_m": 0.1}))
@@ -109,13 +110,15 @@ def lone_line_latency(cmd: list[str], lines: list[str], warmup: int = 5) -> list
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--lines", type=int, default=400_000, help="lines for flexsort plan")
+    ap.add_argument("--lines", type=int, default=240_000, help="lines for flexsort plan")
+    ap.add_argument("--mixed", action="store_true",
+                    help="75%% gangue, 20%% coal, 5%% bad lines (default: all gangue, as the target)")
     ap.add_argument("--baseline-lines", type=int, default=6000, help="lines for the baseline")
-    ap.add_argument("--lone", type=int, default=50, help="lone lines for the latency")
+    ap.add_argument("--lone", type=int, default=200, help="lone lines for the latency")
     ap.add_argument("--rounds", type=int, default=12, help="interleaved rounds of baseline and planner")
     args = ap.parse_args()
 
-    lines = detections(args.lines)
+    lines = detections(args.lines, mixed=args.mixed)
     load = os.getloadavg()[0]
     # 1. the same work in this process, the baseline and LinePlanner alternately on slices of
     # the same lines, so that other work on the machine hits both alike
@@ -160,7 +163,8 @@ def main() -> int:
     net = Took(max(cli.wall - empty.wall, 1e-9), max(cli.cpu - empty.cpu, 1e-9))
     rate = {name: (n / t.wall, n / t.cpu) for name, n, t in (
         ("base", n_base, base), ("mem", n_mem, mem), ("cli", len(lines), cli), ("net", len(lines), net))}
-    print(f"{len(lines)} detection lines (75% gangue, 20% coal, 5% bad); baseline on {n_base} of them; "
+    mix = "75% gangue, 20% coal, 5% bad" if args.mixed else "all gangue"
+    print(f"{len(lines)} detection lines ({mix}); baseline on {n_base} of them; "
           f"load average {load:.2f} at start on {os.cpu_count()} cores")
     print(f"{'':50}{'wall lines/s':>13}{'ratio':>8}{'CPU lines/s':>13}{'ratio':>8}")
     for name, label in (("base", "baseline: per-line json + scipy brentq"),
@@ -170,7 +174,7 @@ def main() -> int:
         w, c = rate[name]
         print(f"{label:50}{w:13,.0f}{w / rate['base'][0]:7.1f}x{c:13,.0f}{c / rate['base'][1]:7.1f}x")
 
-    lone = detections(args.lone + 5, seed=2)
+    lone = detections(args.lone + 5, seed=2, mixed=args.mixed)
     lat = sorted(lone_line_latency(COMMAND + ["plan"], lone))
     floor = sorted(lone_line_latency(["cat"], lone))
 
@@ -178,13 +182,14 @@ def main() -> int:
         return v[min(len(v) - 1, int(round(p / 100 * (len(v) - 1))))] * 1e3
 
     print(f"lone line latency, flexsort plan: median {statistics.median(lat) * 1e3:.2f} ms, "
-          f"p99 {pct(lat, 99):.2f} ms, max {lat[-1] * 1e3:.2f} ms over {len(lat)} lines (target < 10 ms)")
+          f"p95 {pct(lat, 95):.2f} ms, p99 {pct(lat, 99):.2f} ms, max {lat[-1] * 1e3:.2f} ms "
+          f"over {len(lat)} lines (target: p95 <= 10 ms)")
     print(f"lone line latency, cat (pipe floor): median {statistics.median(floor) * 1e3:.2f} ms, "
-          f"p99 {pct(floor, 99):.2f} ms")
+          f"p95 {pct(floor, 95):.2f} ms, p99 {pct(floor, 99):.2f} ms")
     for name, label in (("mem", "in process"), ("cli", "flexsort plan with start-up")):
         ratio = rate[name][1] / rate["base"][1]
         print(f"{label}: {ratio:.1f}x the baseline in CPU time ({'meets' if ratio >= 10 else 'SHORT OF'} 10x)")
-    print(f"lone-line p99 {pct(lat, 99):.2f} ms ({'meets' if pct(lat, 99) < 10 else 'SHORT OF'} < 10 ms)")
+    print(f"lone-line p95 {pct(lat, 95):.2f} ms ({'meets' if pct(lat, 95) <= 10 else 'SHORT OF'} <= 10 ms)")
     return 0
 
 
