@@ -56,7 +56,7 @@ import math
 import struct
 from typing import NamedTuple
 
-from host.config import Config
+from foundation.config import Config
 from plc_logic.codec import Codec, FireRecord, wrap_i32
 from plc_logic.layout import FLAG, SLOT, STATUS_BIT, Layout
 

@@ -380,7 +380,7 @@ def write(out_dir: Path, layout: Layout, params: FBParams, langs=("scl", "st")) 
 
 
 def main() -> int:
-    from host.config import load_config
+    from foundation.config import load_config
 
     cfg = load_config()
     paths = write(GENERATED, Layout.from_config(cfg), FBParams.from_config(cfg))

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 import plc_scenarios
-from host.config import load_config
+from foundation.config import load_config
 from plc_logic.function_block import FBParams
 from plc_logic.generate import FILES, GENERATED, st
 from plc_logic.layout import Layout

@@ -10,7 +10,7 @@ import socket
 import pytest
 
 from flexsort_cli import flexsort
-from host.config import load_config
+from foundation.config import load_config
 from plc_logic.codec import wrap_i32
 from plc_logic.function_block import FBParams
 from plc_logic.generate import FILES, GENERATED, OPENPLC_PROFILE, openplc
