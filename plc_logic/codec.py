@@ -8,6 +8,9 @@ from typing import NamedTuple
 from plc_logic.layout import FIRE_RECORD, HOST, PLAN_ENTRY, PLC, Field, Layout
 
 
+Buffer = bytes | bytearray | memoryview  # an image or a part of one
+
+
 class PlanEntry(NamedTuple):
     """One plan-ring entry (field order of the NamedTuple, not of the bytes)."""
 
@@ -76,16 +79,16 @@ class Codec:
         self.header_size = max(f.offset + f.size for f in layout.header)
 
     # --- header fields ----------------------------------------------------------------------
-    def get(self, buf, name: str, base: int = 0) -> int:
+    def get(self, buf: Buffer, name: str, base: int = 0) -> int:
         """Field `name` from `buf`, where buf[0] is image byte `base`."""
         off, s = self._field[name]
         return s.unpack_from(buf, off - base)[0]
 
-    def set(self, buf, name: str, value: int, base: int = 0) -> None:
+    def set(self, buf: bytearray | memoryview, name: str, value: int, base: int = 0) -> None:
         off, s = self._field[name]
         s.pack_into(buf, off - base, value)
 
-    def header(self, buf, base: int = 0) -> dict[str, int]:
+    def header(self, buf: Buffer, base: int = 0) -> dict[str, int]:
         """Every header field present in `buf` (image bytes from `base`)."""
         end = base + len(buf)
         return {f.name: self.get(buf, f.name, base) for f in self.layout.header
@@ -95,7 +98,7 @@ class Codec:
         for name, value in self.layout.identity().items():
             self.set(image, name, value)
 
-    def identity_problems(self, buf, base: int = 0) -> list[str]:
+    def identity_problems(self, buf: Buffer, base: int = 0) -> list[str]:
         """What differs from this layout's identity in `buf` (empty when it matches)."""
         out = []
         for name, want in self.layout.identity().items():
@@ -121,11 +124,11 @@ class Codec:
         return b"".join(pack(e.seq & 0xFFFFFFFF, wrap_i32(e.fire_pulse), e.port_mask & 0xFFFFFFFF,
                              e.duration_us, e.lane, 0) for e in entries)
 
-    def decode_entry(self, buf, offset: int) -> PlanEntry:
+    def decode_entry(self, buf: Buffer, offset: int) -> PlanEntry:
         seq, pulse, mask, dur, lane, _ = self._entry.unpack_from(buf, offset)
         return PlanEntry(seq, lane, pulse, mask, dur)
 
-    def ring_entry(self, image, index: int) -> PlanEntry:
+    def ring_entry(self, image: Buffer, index: int) -> PlanEntry:
         return self.decode_entry(image, self.layout.ring_offset(index))
 
     # --- fire log -----------------------------------------------------------------------------
@@ -137,14 +140,14 @@ class Codec:
         self._record.pack_into(image, self.layout.fire_offset(index), r.seq, r.lane, r.flags,
                                r.port_mask, r.fire_pulse, r.on_pulse, r.off_pulse, r.duration_us)
 
-    def decode_record(self, buf, offset: int) -> FireRecord:
+    def decode_record(self, buf: Buffer, offset: int) -> FireRecord:
         return FireRecord(*self._record.unpack_from(buf, offset))
 
-    def fire_record(self, image, index: int) -> FireRecord:
+    def fire_record(self, image: Buffer, index: int) -> FireRecord:
         return self.decode_record(image, self.layout.fire_offset(index))
 
     # --- valves -------------------------------------------------------------------------------
-    def valves(self, buf, base: int = 0) -> list[int]:
+    def valves(self, buf: Buffer, base: int = 0) -> list[int]:
         v = self.layout.valves
         return list(struct.unpack_from(f">{v.count}I", buf, v.offset - base))
 

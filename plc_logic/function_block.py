@@ -205,7 +205,7 @@ class FunctionBlock:
             self._trip(image, touched)
         # 3. close
         if self._active and self._active[0][0] <= self._now_u:
-            due = []
+            due: list[int] = []
             while self._active and self._active[0][0] <= self._now_u:
                 due.append(heapq.heappop(self._active)[1])
             for slot in sorted(due):
@@ -215,10 +215,10 @@ class FunctionBlock:
             status |= self._take(image, (self._accepted - self.read_index) & M32)
         # 5. fire
         if self._pending and self._pending[0][0] <= self._enc_u:
-            due = []
+            fire = []
             while self._pending and self._pending[0][0] <= self._enc_u:
-                due.append(heapq.heappop(self._pending))
-            for fire_u, slot in sorted(due, key=lambda d: d[1]):
+                fire.append(heapq.heappop(self._pending))
+            for fire_u, slot in sorted(fire, key=lambda d: d[1]):
                 self._fire_phase(image, slot, self._enc_u - fire_u, touched)
         # 6. outputs and header
         events = self._outputs(image, touched) if touched else []

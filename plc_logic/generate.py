@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import re
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from string import Template
+from typing import Any
 
 from foundation.errors import ConfigError
 from plc_logic import fb_template as T
@@ -56,17 +58,6 @@ class _Lang:
         self.arrays = {"ring": (layout.ring, PLAN_ENTRY), "log": (layout.fire_log, FIRE_RECORD),
                        "slot": (layout.pending_table, SLOT), "valves": (layout.valves, None)}
 
-    def resolve(self, name: str, index: str | None, member: str | None):
-        """(byte offset expression parts, S7 type, symbolic name) of a reference."""
-        if index is None:
-            f = self.layout.field(name)
-            return f.offset, None, 0, f.type, camel(name)
-        array, struct = self.arrays[name]
-        if struct is None:
-            return array.offset, index, array.stride, array.element, None
-        f = struct.field(member)
-        return array.offset + f.offset, index, array.stride, f.type, f"{camel(member)}"
-
     def translate(self, text: str) -> str:
         out = []
         for line in text.splitlines():
@@ -86,19 +77,29 @@ class _Lang:
     def locals(self, text: str) -> str:
         return text
 
+    def read(self, m: re.Match[str]) -> str:
+        raise NotImplementedError
+
+    def write(self, m: re.Match[str] | None, value: str) -> str:
+        raise NotImplementedError
+
+    def call(self, indent: str, args: str) -> str:
+        raise NotImplementedError
+
 
 class _SCL(_Lang):
-    def sym(self, m: re.Match) -> str:
+    def sym(self, m: re.Match[str] | None) -> str:
+        assert m is not None
         name, index, member = m.group(1), m.group(2), m.group(3)
         if index is None:
             return f'"{DB}".{camel(name)}'
         arr = {"ring": "Ring", "log": "FireLog", "slot": "PendingTable", "valves": "Valves"}[name]
         return f'"{DB}".{arr}[{index}]' + (f".{camel(member)}" if member else "")
 
-    def read(self, m: re.Match) -> str:
+    def read(self, m: re.Match[str]) -> str:
         return self.sym(m)
 
-    def write(self, m: re.Match, value: str) -> str:
+    def write(self, m: re.Match[str] | None, value: str) -> str:
         return f"{self.sym(m)} := {value};"
 
     def call(self, indent: str, args: str) -> str:
@@ -126,8 +127,9 @@ class _ST(_Lang):
     def locals(self, text: str) -> str:
         return re.sub(r"(?<![0-9])#(?=[A-Za-z_])", "", text)
 
-    def word(self, m: re.Match) -> tuple[str, str]:
+    def word(self, m: re.Match[str] | None) -> tuple[str, str]:
         """(register expression in named offsets, S7 type) of a reference."""
+        assert m is not None
         name, index, member = m.group(1), m.group(2), m.group(3)
         if index is None:
             return f"FS_{name.upper()}", self.layout.field(name).type
@@ -135,17 +137,19 @@ class _ST(_Lang):
         base, prefix = ST_ARRAY[name]
         w = f"{base} + {index} * {base}_STRIDE"
         if struct is None:
+            assert isinstance(array.element, str)
             return w, array.element
+        assert member is not None
         return f"{w} + {prefix}{member.upper()}", struct.field(member).type
 
-    def read(self, m: re.Match) -> str:
+    def read(self, m: re.Match[str]) -> str:
         w, t = self.word(m)
         if s7_size(t) == 2:
             return f"Regs[{w}]" if t == "WORD" else f"WORD_TO_{t}(Regs[{w}])"
         get = f"FS_DW(Regs[{w}], Regs[{w} + 1])"
         return get if t == "DWORD" else f"DWORD_TO_{t}({get})"
 
-    def write(self, m: re.Match, value: str) -> str:
+    def write(self, m: re.Match[str] | None, value: str) -> str:
         w, t = self.word(m)
         if s7_size(t) == 2:
             return f"Regs[{w}] := {value};" if t == "WORD" else f"Regs[{w}] := {t}_TO_WORD({value});"
@@ -157,7 +161,7 @@ class _ST(_Lang):
         return f"{indent}ok := {LOG}({args}, Regs := Regs);"
 
 
-def _decl(rows, indent: str = "    ", st: bool = False) -> str:
+def _decl(rows: Sequence[tuple[Any, ...]], indent: str = "    ", st: bool = False) -> str:
     lines = []
     for name, type_name, *rest in rows:
         doc = rest[0] if rest else ""
@@ -189,7 +193,8 @@ def _header_comment(layout: Layout, lang: str) -> str:
             "(plc.db_number) and keep it standard access (not optimized). Call \"FS_Sorter\" once per",
             "cycle (OB1 or a cyclic OB at plc.scan_s) with Encoder from the high-speed counter and NowUs",
             "from a microsecond clock; wire Valves[k] (bit j = port j of lane k) to the outputs.",
-            f'Keep "{DB}" retentive across a restart: it holds the pending table (README "Restart semantics").',
+            f'Keep "{DB}" retentive (it holds the pending table) and the instance of "{FB}" not: its first',
+            'scan after every start closes out what the table held (README "Restart semantics").',
         ]
     else:
         lines += [
@@ -215,11 +220,11 @@ def scl(layout: Layout, params: FBParams) -> str:
     lang = _SCL(layout)
     out = [_header_comment(layout, "scl")]
     for s in (PLAN_ENTRY, FIRE_RECORD, SLOT):
-        rows = [(camel(f.name), f.type, _scl_offset_note(f.offset, f.doc)) for f in s.fields]
+        members = [(camel(f.name), f.type, _scl_offset_note(f.offset, f.doc)) for f in s.fields]
         out.append(f'TYPE "{UDT[s.name]}"\nVERSION : 0.1\n   STRUCT\n'
-                   f'{_decl(rows, "      ")}\n   END_STRUCT;\n\nEND_TYPE\n\n')
+                   f'{_decl(members, "      ")}\n   END_STRUCT;\n\nEND_TYPE\n\n')
     ident = layout.identity()
-    rows = []
+    rows: list[tuple[str, str, str] | tuple[str, str, str, str | None]] = []
     for f in layout.header:
         v = ident.get(f.name)
         init = None if v is None else (f"16#{v:08X}" if f.type == "DWORD" else str(v))
@@ -350,7 +355,7 @@ def openplc(layout: Layout, params: FBParams) -> str:
     else:
         lines += ["Encoder := DWORD_TO_DINT(FS_DW(EncoderHi, EncoderLo));"]
     lines += [f"Img[{k}] := Mw{k};" for k in range(nregs)]
-    lines += [f"Sorter(Encoder := Encoder, NowUs := Clock, Regs := Img);"]
+    lines += ["Sorter(Encoder := Encoder, NowUs := Clock, Regs := Img);"]
     lines += [f"Mw{k} := Img[{k}];" for k in plc_words]
     for k in range(layout.lanes):
         lines += [f"V := Sorter.Valves[{k}];", f"Valves{k}Hi := DWORD_TO_WORD(SHR(V, 16));",
@@ -369,7 +374,7 @@ def sources(layout: Layout, params: FBParams) -> dict[str, str]:
     return {FILES[lang]: LANGS[lang](layout, params) for lang in ("scl", "st")}
 
 
-def write(out_dir: Path, layout: Layout, params: FBParams, langs=("scl", "st")) -> list[Path]:
+def write(out_dir: Path, layout: Layout, params: FBParams, langs: tuple[str, ...] = ("scl", "st")) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for lang in langs:

@@ -2,11 +2,13 @@
 and how the host talks to the PLC."""
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from foundation.errors import ConfigError
 from foundation.config import Config, key, positive, section, validator
 
 
-def _between(lo: int, hi: int):
+def _between(lo: int, hi: int) -> Callable[[int], str | None]:
     def check(v: int) -> str | None:
         return None if lo <= v <= hi else f"must be within [{lo}, {hi}]"
 

@@ -337,7 +337,7 @@ class Layout:
     def _structure(self) -> dict[str, Any]:
         """Everything that defines the image, without the hash value (what the hash covers)."""
 
-        def fields(fs, base=0):
+        def fields(fs: tuple[Field, ...], base: int = 0) -> list[dict[str, Any]]:
             return [{k: v for k, v in f.as_json(base).items() if k != "doc"} for f in fs]
 
         return {

@@ -2,7 +2,6 @@
 layout's S7 offsets, and the generated ST itself behaves like the Python reference, scan by scan."""
 from __future__ import annotations
 
-import random
 import re
 import struct
 
@@ -12,9 +11,8 @@ import plc_scenarios
 import st_interpreter
 from flexsort_cli import flexsort
 from foundation.config import load_config
-from plc_logic.codec import Codec, PlanEntry
-from plc_logic.function_block import FBParams, FunctionBlock
-from plc_logic.generate import FILES, GENERATED, scl, sources, st
+from plc_logic.function_block import FBParams
+from plc_logic.generate import FILES, GENERATED, OPENPLC_PROFILE, openplc, sources, st
 from plc_logic.layout import Layout
 
 CFG = load_config()
@@ -23,7 +21,10 @@ PARAMS = FBParams.from_config(CFG)
 
 
 def test_checked_in_sources_are_what_the_generator_makes():
-    for name, text in sources(LAYOUT, PARAMS).items():
+    profile = load_config(OPENPLC_PROFILE)
+    made = dict(sources(LAYOUT, PARAMS))
+    made[FILES["openplc"]] = openplc(Layout.from_config(profile), FBParams.from_config(profile))
+    for name, text in made.items():
         path = GENERATED / name
         assert path.read_text(encoding="utf-8") == text, \
             f"{path} drifted from the generator: run `python -m plc_logic.generate`"
@@ -38,7 +39,7 @@ def test_export_writes_sources_for_the_given_configuration(tmp_path):
     assert text == st(lay6, FBParams.from_config(CFG.with_values({"belt.lanes": 6})))
     assert "FS_ValveWords : ARRAY[0..5] OF DWORD" in text and not (tmp_path / "src" / FILES["scl"]).exists()
     proc = flexsort("plc", "export", "--out", tmp_path / "both")
-    assert proc.returncode == 0 and sorted(p.name for p in (tmp_path / "both").iterdir()) == sorted(FILES.values())
+    assert proc.returncode == 0 and sorted(p.name for p in (tmp_path / "both").iterdir()) == [FILES["scl"], FILES["st"]]
 
 
 @pytest.fixture(scope="module")
