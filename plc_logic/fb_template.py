@@ -30,7 +30,7 @@ CANCEL = _SLOT_LOG.format(flags=" OR $F_SKIP", on="#Encoder", dur="0")
 LATE = _SLOT_LOG.format(flags=" OR $F_LATE", on="#Encoder", dur="0")
 RESTART_CUT = _SLOT_LOG.format(flags=" OR $F_RESTART", on="@slot[#i].on_pulse", dur="#t")
 RESTART_SKIP = _SLOT_LOG.format(flags=" OR $F_RESTART_SKIP", on="#Encoder", dur="0")
-RING_CANCEL = ("CALL Log(Seq := @ring[#j].seq, Lane := @ring[#j].lane, Flags := $F_SKIP, "
+RING_CANCEL = ("CALL Log(Seq := #ri, Lane := @ring[#j].lane, Flags := $F_SKIP, "
                "Mask := @ring[#j].port_mask, FirePulse := @ring[#j].fire_pulse, OnPulse := #Encoder, "
                "OffPulse := #Encoder, DurUs := 0);")
 
@@ -164,7 +164,7 @@ IF NOT #Tripped THEN
         @read_index := #ri;
         IF #bad THEN
             @rejected := @rejected + 1;
-            CALL Log(Seq := #seq, Lane := #lane, Flags := $F_INVALID, Mask := #mask, FirePulse := #pulse, OnPulse := #Encoder, OffPulse := #Encoder, DurUs := 0);
+            CALL Log(Seq := #ri - 1, Lane := #lane, Flags := $F_INVALID, Mask := #mask, FirePulse := #pulse, OnPulse := #Encoder, OffPulse := #Encoder, DurUs := 0);
         ELSE
             @slot[#n].flags := 16#0;
             IF #dur > #MaxDurationUs THEN

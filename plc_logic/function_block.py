@@ -33,7 +33,7 @@ One scan, in this order (the same in SCL and ST):
  3. close: every blowing entry whose duration has elapsed (now - on_us >= duration) closes.
  4. take: entries read_index..accepted-1 move into the lowest free pending slots; an entry
     whose seq is not its ring index, whose lane is out of range, or with no port or zero
-    duration is rejected (logged `invalid`); a duration above `max_duration_us` is clamped. If
+    duration is rejected (logged `invalid`, with the ring index as seq); a duration above `max_duration_us` is clamped. If
     the pending table is full the rest wait in the ring (`overflow` counts the scan).
  5. fire: every pending entry with d = fire_pulse - encoder <= 0 (signed 32-bit, evaluated at
     every scan, so an encoder jump of any size is handled by the same rule) is due: d below
@@ -274,9 +274,10 @@ class FunctionBlock:
                 self._skip(image, slot, FLAG["watchdog"])
         c, lay = self.codec, self.layout
         while self.read_index != self._accepted:
-            seq, lane, pulse, mask, _ = c.decode_entry(image, lay.ring_offset(self.read_index))
-            self.read_index = (self.read_index + 1) & M32
-            self._log(image, FireRecord(seq, lane, FLAG["watchdog"] | NOT_FIRED, mask, pulse, self._enc, self._enc, 0))
+            ri = self.read_index
+            _, lane, pulse, mask, _ = c.decode_entry(image, lay.ring_offset(ri))
+            self.read_index = (ri + 1) & M32
+            self._log(image, FireRecord(ri, lane, FLAG["watchdog"] | NOT_FIRED, mask, pulse, self._enc, self._enc, 0))
 
     def _take(self, image: bytearray, waiting: int) -> int:
         c, lay, p = self.codec, self.layout, self.params
@@ -289,7 +290,7 @@ class FunctionBlock:
             self.read_index = (ri + 1) & M32
             if seq != ri or lane >= lay.lanes or mask == 0 or dur == 0:
                 self.rejected = (self.rejected + 1) & M32
-                self._log(image, FireRecord(seq, lane, FLAG["invalid"] | NOT_FIRED, mask, pulse,
+                self._log(image, FireRecord(ri, lane, FLAG["invalid"] | NOT_FIRED, mask, pulse,
                                             self._enc, self._enc, 0))
                 continue
             flags = 0

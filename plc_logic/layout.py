@@ -40,7 +40,8 @@ FLAGS: dict[str, tuple[int, str]] = {
     "late": (0x0001, "reached more than the late tolerance after its pulse: skipped, never fired late"),
     "clamped": (0x0002, "duration clamped to the maximum"),
     "watchdog": (0x0004, "host heartbeat lost: cancelled (pending or still in the ring), or cut short when it was blowing"),
-    "invalid": (0x0008, "rejected: seq is not the ring index, lane out of range, no port or zero duration"),
+    "invalid": (0x0008, "rejected: seq is not the ring index, lane out of range, no port or zero duration "
+                        "(the record's seq is the ring index, so the host knows which of its entries it was)"),
     "not_fired": (0x0010, "the valves never opened for this entry"),
     "restart": (0x0020, "the function block restarted while the entry was pending (skipped) or blowing (cut short)"),
 }
@@ -153,7 +154,7 @@ PLAN_ENTRY = Struct.of("PlanEntry", [
 ])
 
 FIRE_RECORD = Struct.of("FireRecord", [
-    ("seq", "UDINT", "seq of the plan entry"),
+    ("seq", "UDINT", "seq of the plan entry (= its ring index; also for one rejected or cancelled from the ring)"),
     ("lane", "UINT", "lane of the entry"),
     ("flags", "WORD", "0 = fired as planned; else bits: " + ", ".join(
         f"{bit:#06x} {name}" for name, (bit, _) in FLAGS.items())),

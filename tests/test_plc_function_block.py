@@ -252,6 +252,7 @@ def test_invalid_entries_are_rejected_and_logged():
     r.scan(10)
     log = r.log()
     assert [rec.flags for rec in log[:4]] == [FLAG["invalid"] | NF] * 4 and log[4].flags == 0
+    assert [rec.seq for rec in log] == [0, 1, 2, 3, 4]  # the ring index, also for the wrong seq
     assert r.counter("rejected") == 4 and r.counter("read_index") == 5
 
 

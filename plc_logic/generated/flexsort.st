@@ -47,7 +47,7 @@ VAR CONSTANT (* register offsets of the layout's fields *)
     FS_FIRE_INDEX : DINT := 26; (* UDINT plc: fire-log records written (free-running) *)
     FS_FIRE_LOG : DINT := 1336; (* fire_log[0], 256 x 14 registers *)
     FS_FIRE_LOG_STRIDE : DINT := 14; (* registers per fire_log element *)
-    FS_REC_SEQ : DINT := 0; (* UDINT: seq of the plan entry *)
+    FS_REC_SEQ : DINT := 0; (* UDINT: seq of the plan entry (= its ring index; also for one rejected or cancelled from the ring) *)
     FS_REC_LANE : DINT := 2; (* UINT: lane of the entry *)
     FS_REC_FLAGS : DINT := 3; (* WORD: 0 = fired as planned; else bits: 0x0001 late, 0x0002 clamped, 0x0004 watchdog, 0x0008 invalid, 0x0010 not_fired, 0x0020 restart *)
     FS_REC_PORT_MASK : DINT := 4; (* DWORD: ports of the entry *)
@@ -151,7 +151,7 @@ VAR CONSTANT (* register offsets of the layout's fields *)
     FS_ENTRY_RESERVED : DINT := 9; (* WORD: 0 *)
     FS_FIRE_LOG : DINT := 1336; (* fire_log[0], 256 x 14 registers *)
     FS_FIRE_LOG_STRIDE : DINT := 14; (* registers per fire_log element *)
-    FS_REC_SEQ : DINT := 0; (* UDINT: seq of the plan entry *)
+    FS_REC_SEQ : DINT := 0; (* UDINT: seq of the plan entry (= its ring index; also for one rejected or cancelled from the ring) *)
     FS_REC_LANE : DINT := 2; (* UINT: lane of the entry *)
     FS_REC_FLAGS : DINT := 3; (* WORD: 0 = fired as planned; else bits: 0x0001 late, 0x0002 clamped, 0x0004 watchdog, 0x0008 invalid, 0x0010 not_fired, 0x0020 restart *)
     FS_REC_PORT_MASK : DINT := 4; (* DWORD: ports of the entry *)
@@ -253,7 +253,7 @@ ELSIF NOT Tripped AND NowUs - HbUs >= WatchdogUs THEN
     ri := DWORD_TO_UDINT(FS_DW(Regs[FS_READ_INDEX], Regs[FS_READ_INDEX + 1]));
     WHILE ri <> Accepted DO
         j := UDINT_TO_DINT(ri MOD 128);
-        ok := FS_Log(Seq := DWORD_TO_UDINT(FS_DW(Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_SEQ], Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_SEQ + 1])), Lane := WORD_TO_UINT(Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_LANE]), Flags := 16#0014, Mask := FS_DW(Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_PORT_MASK], Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_PORT_MASK + 1]), FirePulse := DWORD_TO_DINT(FS_DW(Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_FIRE_PULSE], Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_FIRE_PULSE + 1])), OnPulse := Encoder, OffPulse := Encoder, DurUs := 0, Regs := Regs);
+        ok := FS_Log(Seq := ri, Lane := WORD_TO_UINT(Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_LANE]), Flags := 16#0014, Mask := FS_DW(Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_PORT_MASK], Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_PORT_MASK + 1]), FirePulse := DWORD_TO_DINT(FS_DW(Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_FIRE_PULSE], Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_FIRE_PULSE + 1])), OnPulse := Encoder, OffPulse := Encoder, DurUs := 0, Regs := Regs);
         ri := ri + 1;
         dw := UDINT_TO_DWORD(ri); Regs[FS_READ_INDEX] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_READ_INDEX + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
     END_WHILE;
@@ -300,7 +300,7 @@ IF NOT Tripped THEN
         dw := UDINT_TO_DWORD(ri); Regs[FS_READ_INDEX] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_READ_INDEX + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
         IF bad THEN
             dw := UDINT_TO_DWORD(DWORD_TO_UDINT(FS_DW(Regs[FS_REJECTED], Regs[FS_REJECTED + 1])) + 1); Regs[FS_REJECTED] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_REJECTED + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
-            ok := FS_Log(Seq := seq, Lane := lane, Flags := 16#0018, Mask := mask, FirePulse := pulse, OnPulse := Encoder, OffPulse := Encoder, DurUs := 0, Regs := Regs);
+            ok := FS_Log(Seq := ri - 1, Lane := lane, Flags := 16#0018, Mask := mask, FirePulse := pulse, OnPulse := Encoder, OffPulse := Encoder, DurUs := 0, Regs := Regs);
         ELSE
             Regs[FS_PENDING_TABLE + n * FS_PENDING_TABLE_STRIDE + FS_SLOT_FLAGS] := 16#0;
             IF dur > MaxDurationUs THEN
