@@ -1,7 +1,9 @@
 """The OpenPLC target against the real OpenPLC v3 runtime (shared/tools/openplc, skipped with the
 reason when absent): `plc export --lang openplc` compiles with plain iec2c, runs in the runtime,
 and plans downloaded by `flexsort plc download --wait` over Modbus TCP fire at their pulse, each
-with one fire-log record, while the host writes nothing outside its own registers."""
+with one fire-log record, while the host writes nothing outside its own registers. The program's
+clock and simulated encoder count scans, so in encoder terms a late wake-up of the runtime shows
+no jitter: a blow opens at the first scan at or past its pulse."""
 from __future__ import annotations
 
 import json
@@ -73,7 +75,7 @@ def test_plans_downloaded_over_modbus_fire_at_their_pulse_in_the_runtime(runtime
     head = json.loads(status.stdout)["header"]
     enc = head["encoder"]
     assert head["plc_heartbeat"] > 0 and enc > 0  # scanning, the simulated encoder runs
-    lead = int(4.0 * RATE)  # the download starts a Python process: keep the first plan well ahead
+    lead = int(6.0 * RATE)  # the download starts a Python process: keep the first plan well ahead
     plans = [{"id": f"g{k}", "lane": k % LAYOUT.lanes, "fire_pulse": wrap_i32(enc + lead + int(0.03 * RATE) * k),
               "port_mask": (0x80000001 >> (k % 3)) | (1 << (k % 24)), "blow_s": 0.005 + 0.001 * (k % 7)}
              for k in range(LAYOUT.ring_capacity + LAYOUT.pending_capacity - 2)]  # all in the PLC at once
@@ -86,13 +88,14 @@ def test_plans_downloaded_over_modbus_fire_at_their_pulse_in_the_runtime(runtime
     records = [json.loads(line) for line in proc.stdout.splitlines()]
     assert sorted(r["id"] for r in records) == sorted(p["id"] for p in plans)  # one record each
     by_id = {p["id"]: p for p in plans}
-    jitter = int(0.02 * RATE)  # the runtime's scans can be late by several ms on a busy machine
+    per_scan = RATE * CFG.plc.scan_s  # the simulated encoder advances exactly this much a scan
     for r in records:
         p = by_id[r["id"]]
         assert r["outcome"] == "fired", r
         assert r["fire_pulse"] == p["fire_pulse"] and r["port_mask"] == p["port_mask"] and r["lane"] == p["lane"]
-        assert 0 <= wrap_i32(r["on_pulse"] - p["fire_pulse"]) <= jitter, r
-        assert abs(r["duration_us"] - p["blow_s"] * 1e6) <= 1000 + 0.02e6, r  # the clock counts scans
+        assert 0 <= wrap_i32(r["on_pulse"] - p["fire_pulse"]) < per_scan, r  # the first scan at its pulse
+        dur = round(p["blow_s"] * 1e6)
+        assert dur <= r["duration_us"] < dur + 1000, r  # the clock counts scans
     host = {BASE + w for a, b in LAYOUT.owned_ranges(HOST) for w in range(a // 2, b // 2)}
     assert relay.registers and relay.registers <= host, sorted(relay.registers - host)[:10]
     assert not relay.coils
