@@ -162,7 +162,7 @@ class LinePlanner:
         top = self.validator.max_size_m
         x, a, b, h = (np.array(c, dtype=float) for c in (rows.x, rows.a, rows.b, rows.h))
         with np.errstate(invalid="ignore"):
-            fine = ((np.abs(x) < 2.0 ** 63) & (a > 0) & (a <= top) & (b > 0) & (b <= top)
+            fine = (np.isfinite(x) & (a > 0) & (a <= top) & (b > 0) & (b <= top)
                     & (h > 0) & (h <= top))
         for values, low, high in ((rows.enc, -INT64, INT64), (rows.lane, 0, self.validator.lanes)):
             if not low <= min(values) <= max(values) < high:  # Python ints of any size

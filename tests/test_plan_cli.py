@@ -73,7 +73,11 @@ BAD_LINES = [
     (detection(encoder="123"), True, ["encoder", "integer"]),
     (detection(encoder=True), True, ["encoder", "integer"]),
     (detection(encoder=float("nan")), True, ["encoder", "integer"]),
+    (detection(x_m=1e9), True, ["x_m", "fire pulse", "32-bit"]),
     ('{"id": "c", "class": "coal"}', True, ["lane"]),
+    ('{"id": "c", "class": "coal", "lane": true}', True, ["lane", "integer"]),
+    ('{"class": "coal", "lane": 0}', False, ["missing", "id"]),
+    (detection(**{"class": None}), True, ["class", "None"]),
     ('{"id": "c", "class": "coal", "lane": 9}', True, ["lane", "9"]),
 ]
 

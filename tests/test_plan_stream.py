@@ -10,9 +10,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from dataclasses import replace
+
 from host.config import load_config
-from host.json_text import float_texts, ids_texts, int_texts
+from host.json_text import error_line, float_texts, ids_texts, int_texts
 from host.plan_stream import LinePlanner, read_batches
+from host.plan_text import plan_texts
 from host.planner import Planner
 from test_plan_cli import BAD_LINES, detection
 
@@ -32,7 +35,11 @@ ODD = [bad for bad, _, _ in BAD_LINES] + [
     detection(id=[10 ** 25, {"a": 10 ** 21}]), detection(id=-2 ** 64), detection(x_m=10 ** 20),
     detection(a_m=10 ** 25), detection(**{"class": 10 ** 25}), detection(**{"class": [10 ** 25]}),
     '{"id": NaN, "class": "coal", "lane": 0}', "\f" + detection(id="formfeed"), detection(id="\ud800"),
-    '{"id": "c", "class": "coal", "lane": 1, "lane": 2}', '{"id": 9, "class": "gangue", "encoder": 1, "lane": 0, "x_m": '
+    '{"id": "c", "class": "coal", "lane": 1, "lane": 2}', '{"id": null, "class": "coal", "lane": 0}',
+    '{"id": 2.5, "class": "coal", "lane": 3}', '{"id": [1, {"k": 18446744073709551616}], "class": "coal", "lane": 2}',
+    '{"id": 18446744073709551616, "class": "coal", "lane": 2}', '{"id": "c", "class": "coal", "lane": 18446744073709551615}',
+    '{"id": "c", "class": "coal", "lane": -9223372036854775809}', detection(encoder=2 ** 64 - 1),
+    detection(encoder=-2 ** 63 - 1), detection(x_m=1e300), detection(x_m=2.0 ** 63), "\ufeff" + '{"id": 3, "class": "coal", "lane": 0}', '{"id": 9, "class": "gangue", "encoder": 1, "lane": 0, "x_m": '
     + "9" * 400 + ', "a_m": 0.1, "b_m": 0.1, "h_m": 0.1}',
 ]
 
@@ -54,8 +61,11 @@ def corpus(n: int, seed: int) -> list[bytes]:
     return [line.encode() for line in lines]
 
 
+PLANNER = Planner(CFG)
+
+
 def run(lines: list[bytes], fast: bool, chunk: int) -> list[str]:
-    lp = LinePlanner(Planner(CFG), fast=fast)
+    lp = LinePlanner(PLANNER, fast=fast)
     out = []
     for k in range(0, len(lines), chunk):
         out += lp.plan_lines(lines[k:k + chunk])
@@ -121,3 +131,54 @@ def test_read_batches_yields_complete_lines(tmp_path):
     with open(p, "rb") as f:
         got = [line for batch in read_batches(f, chunk=3) for line in batch]
     assert got == [b"a", b"bb", b"", b"ccc"]
+
+
+def test_text_lines_and_byte_lines_agree():
+    # serve and the fusion hand on str lines, plan hands on bytes (json.loads reads a BOM in
+    # bytes only)
+    lines = [line for line in corpus(600, seed=4) if not line.startswith("\ufeff".encode())]
+    texts = [line.decode("utf-8", "surrogatepass") for line in lines]
+    assert run(texts, True, 200) == run(lines, True, 200)
+
+
+ODD_VALUES = [True, False, None, "0.1", [], {}, [1], 2 ** 64, 2 ** 64 - 1, 2 ** 63, -2 ** 63 - 1, 10 ** 25,
+              1e20, -1e300, 0, -0.0, 1.0, 0.5, 3, 4, -1, 2 ** 31, 1e-300]
+ANY_VALUE = st.one_of(st.sampled_from(ODD_VALUES), st.integers(-2 ** 70, 2 ** 70), st.floats(),
+                      st.text(max_size=3), st.sampled_from(["gangue", "coal", "rock"]),
+                      st.lists(st.integers(), max_size=2), st.integers(0, 5), st.floats(0.01, 0.4))
+FIELDS = ("id", "class", "encoder", "lane", "x_m", "a_m", "b_m", "h_m")
+
+
+@st.composite
+def near_good(draw) -> dict:
+    """A plannable coal or gangue detection with up to two fields changed to anything and maybe
+    one left out."""
+    record = json.loads(detection(**{"class": draw(st.sampled_from(["gangue", "coal"]))}))
+    record.update(draw(st.dictionaries(st.sampled_from(FIELDS), ANY_VALUE, min_size=1, max_size=2)))
+    for name in draw(st.sets(st.sampled_from(FIELDS), max_size=1)):
+        del record[name]
+    return record
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(near_good(), min_size=1, max_size=12), st.integers(1, 12))
+def test_fast_path_agrees_on_any_values(records, chunk):
+    # odd types and ranges in any field: whatever the bulk checks let through, or not, the
+    # answer is the careful path's
+    lines = [json.dumps(r).encode() for r in records]
+    assert run(lines, True, chunk) == run(lines, False, chunk)
+
+
+def test_plan_texts_write_odd_rows_by_json():
+    # a row with an error is its error line; a row with a value json writes as NaN is json.dumps
+    # of its record (no such plan comes out of the planner today: the guard is for any change)
+    n = 3
+    plans = Planner(CFG).plan(np.full(n, 0.1), np.full(n, 0.12), np.full(n, 0.08), np.full(n, 0.0),
+                              np.arange(n, dtype=np.int64))
+    force = plans.force_n.copy()
+    force[1] = np.nan
+    odd = replace(plans, force_n=force, error=[None, None, "why not"])
+    texts = plan_texts(odd, ["a", "b", "c"], [0, 1, 2], [7, 8, 9])
+    assert texts[0] == json.dumps({"id": "a", "lane": 0, **odd.record(0)})
+    assert texts[1] == json.dumps({"id": "b", "lane": 1, **odd.record(1)}) and "NaN" in texts[1]
+    assert texts[2] == error_line(9, "why not", "c", True)
