@@ -3,6 +3,7 @@ orjson refuses a line (NaN, a byte-order mark, a lone surrogate, bad JSON)."""
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import orjson
@@ -28,7 +29,7 @@ class NotJSON(NamedTuple):
     message: str
 
 
-def quick_loads(lines: list[bytes] | list[str]) -> list[Any]:
+def quick_loads(lines: Sequence[bytes | str]) -> list[Any]:
     """orjson.loads of each line, BLANK for a blank line, UNREAD where orjson refuses one."""
     try:
         return list(map(orjson.loads, lines))

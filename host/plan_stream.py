@@ -12,9 +12,10 @@ line the careful way; tests/test_plan_stream.py compares the two).
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from itertools import compress
-from typing import IO, Any, Iterator, Sequence
+from typing import IO, Any
 
 import numpy as np
 
@@ -25,9 +26,9 @@ from host.plan_text import plan_texts
 from host.planner import Planner
 
 _BATCH = 4096  # lines planned as one batch at most: a few thousand stay in the CPU's caches
-_ID_TYPES = {str, int}  # ids orjson and json read alike and write fast
-_INT = {int}
-_NUMBER = {int, float}
+_ID_TYPES: set[type] = {str, int}  # ids orjson and json read alike and write fast
+_INT: set[type] = {int}
+_NUMBER: set[type] = {int, float}
 _MISSING = object()
 
 
@@ -48,7 +49,8 @@ class Rows:
         """One row, checked the careful way."""
         self.slot.append(slot)
         self.ident.append(ident)
-        for column, value in zip((self.enc, self.lane, self.x, self.a, self.b, self.h), gangue):
+        columns: tuple[list[Any], ...] = (self.enc, self.lane, self.x, self.a, self.b, self.h)
+        for column, value in zip(columns, gangue):
             column.append(value)
 
     def extend(self, other: Rows) -> None:

@@ -6,8 +6,9 @@ planner; the texts are made a column at a time (host.json_text) and joined row b
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterable
 from itertools import repeat
-from typing import Any, Callable, Iterable
+from typing import Any
 
 import numpy as np
 

@@ -4,20 +4,19 @@ from __future__ import annotations
 
 import json
 import random
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from dataclasses import replace
+from test_plan_cli import BAD_LINES, detection
 
 from host.config import load_config
 from host.json_text import error_line, float_texts, ids_texts, int_texts
 from host.plan_stream import LinePlanner, read_batches
 from host.plan_text import plan_texts
 from host.planner import Planner
-from test_plan_cli import BAD_LINES, detection
 
 CFG = load_config(None, ["geometry.target_m=0.52"])  # some tall pieces are unplannable
 

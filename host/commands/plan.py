@@ -5,6 +5,7 @@ import argparse
 import json
 import sys
 from collections import Counter
+from collections.abc import Sequence
 from typing import IO
 
 from host.cli import add_config_args, config_from_args
@@ -27,6 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Plan the input batch by batch as it comes; each batch's lines are written at once."""
     cfg = config_from_args(args)
     planner = LinePlanner(Planner(cfg))
     stream = open_input(args.input, "plan")
@@ -38,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
             summary.add(results)
         elif results:
             out.write("\n".join(results) + "\n")
-            out.flush()
+            out.flush()  # a lone line on a pipe is answered now, not when a buffer fills
     if summary is not None:
         summary.print(out, cfg.belt.speed_mps)
     return 0
@@ -55,6 +57,7 @@ class Summary:
         self.saturated = 0
 
     def add(self, results: list[str]) -> None:
+        """Count one batch of out lines."""
         for line in results:
             rec = json.loads(line)
             if "error" in rec:
@@ -69,7 +72,8 @@ class Summary:
                 self.saturated += rec["saturated"]
 
     def print(self, out: IO[str], speed: float) -> None:
-        def spread(v: list[float], scale: float = 1.0) -> str:
+        """The table, one `name  value` row a line."""
+        def spread(v: Sequence[float], scale: float = 1.0) -> str:
             if not v:
                 return "-"
             s = sorted(v)
