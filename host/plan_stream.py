@@ -3,78 +3,29 @@
 One out line per non-blank in line, in order. A line that cannot be planned gets
 `{"id" (when known), "line": N, "error": "..."}` and the stream goes on.
 
-A batch is planned a column at a time: the lines are decoded by orjson, the plain lines (a coal
-or gangue object whose values are of the expected types and ranges, as orjson and json read
-alike) are checked in bulk, and every other line is decoded again by json.loads and checked on
-its own, which words its error. The output is the same either way (`fast=False` takes every
-line the careful way; tests/test_plan_stream.py compares the two).
+A batch is planned a column at a time: the lines are decoded by orjson, the plain lines are
+checked in bulk (host.bulk_checks), every other line is decoded again by json.loads and checked
+on its own (host.detection_checks), which words its error; the gangue are planned as one batch
+and written a column at a time (host.plan_text). The output is the same either way
+(`fast=False` takes every line the careful way; tests/test_plan_stream.py compares the two).
 """
 from __future__ import annotations
 
 import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from itertools import compress
 from typing import IO, Any
 
 import numpy as np
 
-from host.detection_checks import INT64, BadLine, Gangue, Validator
-from host.json_lines import BLANK, NotJSON, loads, quick_loads
-from host.json_text import coal_line, coal_lines, error_line
+from host.bulk_checks import BulkChecks, Rows
+from host.detection_checks import BadLine, Gangue, Validator
+from host.json_lines import NotJSON, loads, quick_loads
+from host.json_text import coal_line, error_line
 from host.plan_text import plan_texts
 from host.planner import Planner
 
 _BATCH = 4096  # lines planned as one batch at most: a few thousand stay in the CPU's caches
-_ID_TYPES: set[type] = {str, int}  # ids orjson and json read alike and write fast
-_INT: set[type] = {int}
-_NUMBER: set[type] = {int, float}
-_MISSING = object()
-
-
-@dataclass
-class Rows:
-    """Gangue detections to plan, column by column; `slot` is the index of the row's out line."""
-
-    slot: list[int] = field(default_factory=list)
-    ident: list[Any] = field(default_factory=list)
-    enc: list[int] = field(default_factory=list)
-    lane: list[int] = field(default_factory=list)
-    x: list[float] = field(default_factory=list)
-    a: list[float] = field(default_factory=list)
-    b: list[float] = field(default_factory=list)
-    h: list[float] = field(default_factory=list)
-
-    def add(self, slot: int, ident: Any, gangue: Gangue) -> None:
-        """One row, checked the careful way."""
-        self.slot.append(slot)
-        self.ident.append(ident)
-        columns: tuple[list[Any], ...] = (self.enc, self.lane, self.x, self.a, self.b, self.h)
-        for column, value in zip(columns, gangue):
-            column.append(value)
-
-    def extend(self, other: Rows) -> None:
-        for name in self.__dataclass_fields__:
-            getattr(self, name).extend(getattr(other, name))
-
-    def select(self, keep: Sequence[bool]) -> Rows:
-        """The rows where `keep` is true."""
-        return Rows(*(list(compress(getattr(self, name), keep)) for name in self.__dataclass_fields__))
-
-    def __len__(self) -> int:
-        return len(self.slot)
-
-
-def _column(objs: list[dict[str, Any]], name: str, missing: Any = None) -> list[Any]:
-    """objs[k].get(name, missing) for every k."""
-    return [o.get(name, missing) for o in objs]
-
-
-def _typed(values: list[Any], types: set[type]) -> np.ndarray | None:
-    """Where values are of `types` (None: all of them are)."""
-    if set(map(type, values)) <= types:
-        return None
-    return np.fromiter((type(v) in types for v in values), dtype=bool, count=len(values))
 
 
 @dataclass
@@ -85,10 +36,12 @@ class LinePlanner:
     line_no: int = 0
     fast: bool = True
     validator: Validator = field(init=False)
+    bulk: BulkChecks = field(init=False)
 
     def __post_init__(self) -> None:
         cfg = self.planner.cfg
         self.validator = Validator(cfg.belt.lanes, cfg.material.max_size_m)
+        self.bulk = BulkChecks(self.validator)
 
     def plan_lines(self, lines: Sequence[bytes | str]) -> list[str]:
         """The output lines (JSON, no newline) for `lines`, in order; blank lines are skipped."""
@@ -101,10 +54,7 @@ class LinePlanner:
         first, self.line_no = self.line_no + 1, self.line_no + len(lines)
         out: list[str | None] = [None] * len(lines)  # None: a blank line, or a row to plan
         if self.fast:
-            objs = quick_loads(lines)
-            gangue, careful = self._sort(objs, out)
-            rows, rejected = self._plain_gangue(objs, gangue)
-            careful += rejected
+            rows, careful = self._bulk(lines, out)
         else:
             rows, careful = Rows(), [k for k, line in enumerate(lines) if line.strip()]
         rows.extend(self._careful(lines, careful, first, out))
@@ -113,63 +63,16 @@ class LinePlanner:
                 out[slot] = text
         return [text for text in out if text is not None]
 
-    def _sort(self, objs: list[Any], out: list[str | None]) -> tuple[list[int], list[int]]:
-        """Answers the plain coal lines in `out`; the indices of the gangue lines and of the lines
-        to check the careful way."""
-        if set(map(type, objs)) == {dict}:
-            classes = _column(objs, "class")
-        else:
-            classes = [o.get("class") if type(o) is dict else o if o is BLANK else None for o in objs]
-        gangue = [k for k, c in enumerate(classes) if c == "gangue"]
-        coal = [k for k, c in enumerate(classes) if c == "coal"]
-        careful = self._answer_coal(objs, coal, out)
-        if len(gangue) + len(coal) < len(objs):
-            careful += [k for k, c in enumerate(classes)
-                        if c != "gangue" and c != "coal" and c is not BLANK]
-        return gangue, careful
-
-    def _answer_coal(self, objs: list[Any], coal: list[int], out: list[str | None]) -> list[int]:
-        """Answers the plain coal lines; the others, to check the careful way."""
-        dicts = [objs[k] for k in coal]
-        ids, lanes = _column(dicts, "id", _MISSING), _column(dicts, "lane")
-        n = self.validator.lanes
-        plain = [type(i) in _ID_TYPES and type(lane) is int and 0 <= lane < n
-                 for i, lane in zip(ids, lanes)]
-        if not all(plain):
-            ids, lanes = list(compress(ids, plain)), list(compress(lanes, plain))
-        for k, text in zip(compress(coal, plain), coal_lines(ids, lanes)):
+    def _bulk(self, lines: Sequence[bytes | str], out: list[str | None]) -> tuple[Rows, list[int]]:
+        """The plain lines checked in bulk: coal answered in `out`, gangue as rows to plan; the
+        indices of the lines to check the careful way."""
+        objs = quick_loads(lines)
+        gangue, coal, careful = self.bulk.sort(objs)
+        answers, odd_coal = self.bulk.coal(objs, coal)
+        for k, text in answers.items():
             out[k] = text
-        return list(compress(coal, (not p for p in plain)))
-
-    def _plain_gangue(self, objs: list[Any], gangue: list[int]) -> tuple[Rows, list[int]]:
-        """The gangue lines whose values pass the checks, checked in bulk; the others."""
-        dicts = [objs[k] for k in gangue]
-        rows = Rows(gangue, *(_column(dicts, name, _MISSING if name == "id" else None)
-                              for name in ("id", "encoder", "lane", "x_m", "a_m", "b_m", "h_m")))
-        typed = [_typed(rows.ident, _ID_TYPES), _typed(rows.enc, _INT), _typed(rows.lane, _INT),
-                 *(_typed(c, _NUMBER) for c in (rows.x, rows.a, rows.b, rows.h))]
-        masks = [m for m in typed if m is not None]
-        if masks:
-            rows = rows.select(np.logical_and.reduce(masks).tolist())
-        fine = self._in_range(rows)
-        if fine is not None:
-            rows = rows.select(fine.tolist())
-        kept = set(rows.slot)
-        return rows, [k for k in gangue if k not in kept] if len(rows) < len(gangue) else []
-
-    def _in_range(self, rows: Rows) -> np.ndarray | None:
-        """Where the rows' (well-typed) values are in range (None: everywhere)."""
-        if not len(rows):
-            return None
-        top = self.validator.max_size_m
-        x, a, b, h = (np.array(c, dtype=float) for c in (rows.x, rows.a, rows.b, rows.h))
-        with np.errstate(invalid="ignore"):
-            fine = (np.isfinite(x) & (a > 0) & (a <= top) & (b > 0) & (b <= top)
-                    & (h > 0) & (h <= top))
-        for values, low, high in ((rows.enc, -INT64, INT64), (rows.lane, 0, self.validator.lanes)):
-            if not low <= min(values) <= max(values) < high:  # Python ints of any size
-                fine &= np.fromiter((low <= v < high for v in values), dtype=bool, count=len(values))
-        return None if fine.all() else fine
+        rows, odd_gangue = self.bulk.gangue(objs, gangue)
+        return rows, careful + odd_coal + odd_gangue
 
     def _careful(self, lines: Sequence[bytes | str], careful: list[int], first: int,
                  out: list[str | None]) -> Rows:
