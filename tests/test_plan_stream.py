@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_plan_cli import BAD_LINES, detection
 
-from host.config import load_config
+from foundation.config import load_config
 from host.json_text import error_line, float_texts, ids_texts, int_texts
 from host.plan_stream import LinePlanner, read_batches
 from host.plan_text import plan_texts
