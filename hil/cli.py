@@ -73,6 +73,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="trials per belt speed × posture × size (default 3)")
     tr.set_defaults(func=_trials)
 
+    from hil.sweep import register as register_sweep
+
+    register_sweep(hsub, resolve_scenario, _progress_args)
+
 
 def _progress_args(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group()

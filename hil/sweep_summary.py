@@ -1,0 +1,182 @@
+"""summary.csv and envelope.csv from the rows of sweep.csv.
+
+summary: per cell (a point of the grid), over its seeds, the mean of every numeric column and, for
+the figures that have a good direction, the worst (the lowest performance or accuracy, the highest
+error, late or missed count; the bias furthest from zero).
+
+envelope: for each value of the first axis (and each combination of the axes after the second),
+the largest value of the second axis up to which the worst performance and accuracy over the seeds
+stay at or above their thresholds, walking the second axis up from its smallest value; the first
+value past it and the figure that fell short there name what limits the line. With one axis, the
+same walk along it.
+"""
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass
+from statistics import fmean
+from typing import Any
+
+from hil.sweep_spec import Axis, Sweep
+from hil.sweep_store import SEED_COLUMN
+
+PERFORMANCE, ACCURACY = "sorting_performance", "sorting_accuracy"
+HIGHER_BETTER = (PERFORMANCE, ACCURACY)
+LOWER_BETTER = ("coal_ejected", "late_plans", "missed_plans", "gangue_not_planned", "blow_onset_error_mm",
+                "watchdog_trips", "clamped", "rejected", "network_lost", "air_nl")
+ZERO_BETTER = ("blow_onset_bias_mm",)
+Point = tuple[str, ...]  # a cell's axis values
+
+
+def _number(text: str) -> float | None:
+    try:
+        return float(text) if text != "" else None
+    except ValueError:
+        return None
+
+
+def numeric_columns(rows: Sequence[dict[str, str]], skip: Sequence[str]) -> list[str]:
+    """Columns every non-empty value of which is a number (in the order of sweep.csv)."""
+    if not rows:
+        return []
+    out = []
+    for c in rows[0]:
+        if c in skip:
+            continue
+        vals = [r.get(c, "") for r in rows]
+        if any(v != "" for v in vals) and all(v == "" or _number(v) is not None for v in vals):
+            out.append(c)
+    return out
+
+
+def worst(column: str, values: list[float]) -> float | None:
+    """The worst of a figure over the seeds, or None when the figure has no good direction."""
+    if column.startswith(HIGHER_BETTER):
+        return min(values)
+    if column.startswith(LOWER_BETTER):
+        return max(values)
+    if column.startswith(ZERO_BETTER):
+        return max(values, key=abs)
+    return None
+
+
+def has_direction(column: str) -> bool:
+    return column.startswith(HIGHER_BETTER + LOWER_BETTER + ZERO_BETTER)
+
+
+@dataclass
+class CellStats:
+    """One point of the grid over its finished seeds."""
+
+    point: Point
+    seeds: int
+    mean: dict[str, float]
+    worst: dict[str, float]
+
+
+def per_cell(sweep: Sweep, rows: Sequence[dict[str, str]]) -> dict[Point, CellStats]:
+    keys = [a.key for a in sweep.axes]
+    cols = numeric_columns(rows, [*keys, SEED_COLUMN])
+    groups: dict[Point, list[dict[str, str]]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r[k] for k in keys), []).append(r)
+    out = {}
+    for point, rs in groups.items():
+        mean, bad = {}, {}
+        for c in cols:
+            vals = [v for v in (_number(r.get(c, "")) for r in rs) if v is not None]
+            if not vals:
+                continue
+            mean[c] = round(fmean(vals), 6)
+            w = worst(c, vals)
+            if w is not None:
+                bad[c] = w
+        out[point] = CellStats(point, len(rs), mean, bad)
+    return out
+
+
+def summary_rows(sweep: Sweep, stats: dict[Point, CellStats], grid: list[Point]) -> tuple[list[str], list[dict]]:
+    """summary.csv: one row per point of the grid that has a finished seed, in grid order."""
+    cols: list[str] = []
+    for s in stats.values():
+        cols += [c for c in s.mean if c not in cols]
+    header = [a.key for a in sweep.axes] + ["seeds"]
+    for c in cols:
+        header += [f"{c}_mean"] + ([f"{c}_worst"] if has_direction(c) else [])
+    out = []
+    for p in grid:
+        s = stats.get(p)
+        if s is None:
+            continue
+        row: dict[str, Any] = dict(zip(header, p))
+        row["seeds"] = s.seeds
+        for c in cols:
+            row[f"{c}_mean"] = s.mean.get(c)
+            if has_direction(c):
+                row[f"{c}_worst"] = s.worst.get(c)
+        out.append(row)
+    return header, out
+
+
+def ordered(axis: Axis) -> list[str]:
+    """An axis's values from the smallest up (numbers), or as given (names)."""
+    nums = axis.numeric()
+    if nums is None:
+        return list(axis.values)
+    return [v for _, v in sorted(zip(nums, axis.values))]
+
+
+def passes(s: CellStats | None, sweep: Sweep) -> tuple[bool, list[str]]:
+    """Whether a point keeps both thresholds over all its seeds, and the figures that fall short."""
+    if s is None:
+        return False, ["no result"]
+    short = []
+    for c, lim in ((PERFORMANCE, sweep.performance_min), (ACCURACY, sweep.accuracy_min)):
+        v = s.worst.get(c)
+        if v is None or v < lim:
+            short.append(c)
+    return not short, short
+
+
+def envelope_rows(sweep: Sweep, stats: dict[Point, CellStats]) -> tuple[list[str], list[dict]]:
+    """envelope.csv (see the module's docstring)."""
+    axes = sweep.axes
+    scan = axes[1] if len(axes) > 1 else axes[0]
+    lead = [axes[0]] if len(axes) > 1 else []
+    rest = axes[2:]
+    header = [a.key for a in [*rest, *lead]] + [
+        f"{scan.key}_max", f"{PERFORMANCE}_worst", f"{ACCURACY}_worst", f"{scan.key}_first_failing",
+        "limited_by", f"{PERFORMANCE}_worst_at_failing", f"{ACCURACY}_worst_at_failing", "note"]
+    out = []
+    for extra in itertools.product(*(a.values for a in rest)):
+        for first in (ordered(lead[0]) if lead else [None]):
+            row: dict[str, Any] = dict(zip([a.key for a in rest], extra))
+            if first is not None:
+                row[lead[0].key] = first
+            best: str | None = None
+            for v in ordered(scan):
+                point = _point(axes, first, v, extra)
+                ok, short = passes(stats.get(point), sweep)
+                s = stats.get(point)
+                if ok:
+                    best = v
+                    row[f"{scan.key}_max"] = v
+                    row[f"{PERFORMANCE}_worst"] = s.worst.get(PERFORMANCE) if s else None
+                    row[f"{ACCURACY}_worst"] = s.worst.get(ACCURACY) if s else None
+                    continue
+                row[f"{scan.key}_first_failing"] = v
+                row["limited_by"] = ", ".join(short)
+                for c in (PERFORMANCE, ACCURACY):
+                    row[f"{c}_worst_at_failing"] = s.worst.get(c) if s else None
+                break
+            if best is None:
+                row["note"] = f"fails already at the smallest {scan.key}"
+            elif f"{scan.key}_first_failing" not in row:
+                row["note"] = f"the whole range of {scan.key} passes: the limit lies beyond it"
+            out.append(row)
+    return header, out
+
+
+def _point(axes: list[Axis], first: str | None, scanned: str, extra: tuple[str, ...]) -> Point:
+    return ((first, scanned) if first is not None else (scanned,)) + tuple(extra)
