@@ -12,7 +12,8 @@ from typing import Any
 
 from foundation.errors import UsageError
 from host.cli import add_config_args
-from hil.sweep_exec import ExecutorSpec, Task, execute, parse_executor
+from host.config import Config
+from hil.sweep_exec import Executor, ExecutorSpec, Task, parse_executor
 from hil.sweep_spec import Cell, Sweep, base_config, cell_config, cells, check_axes, find_sweep_file, \
     parse_axis, read_sweep_file, threshold
 from hil.sweep_store import SEED_COLUMN, WALL_KEYS, RowLog, flatten, write_rows
@@ -177,6 +178,13 @@ def run_sweep(sweep: Sweep, out: Path, executor: ExecutorSpec, *, resume: bool =
     base = base_config(sweep)
     grid = cells(sweep, int(base.sim.seed))
     tasks: list[Task] = [(cell_config(sweep, c), sweep.name) for c in grid]  # every cell checked before any runs
+    with Executor(executor) as ex:
+        return _sweep_on(ex, sweep, out, base, grid, tasks, resume, progress)
+
+
+def _sweep_on(ex: Executor, sweep: Sweep, out: Path, base: Config, grid: list[Cell], tasks: list[Task],
+              resume: bool, progress: bool) -> SweepResult:
+    executor = ex.spec
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -197,9 +205,9 @@ def run_sweep(sweep: Sweep, out: Path, executor: ExecutorSpec, *, resume: bool =
         encoding="utf-8")
     order = [(*c.values, str(c.seed)) for c in grid]
     todo = [i for i, k in enumerate(order) if k not in log.rows]
-    print(f"hil sweep: {sweep.name}: {len(grid) // sweep.seeds} cells × {sweep.seeds} seeds = {len(grid)} runs; "
+    print(f"hil sweep: {sweep.name}: {len(grid) // sweep.seeds} cells × {sweep.seeds} seed(s) = {len(grid)} runs; "
           f"{len(grid) - len(todo)} already in sweep.csv, {len(todo)} to run on {executor}", file=sys.stderr)
-    failed = _run_cells(sweep, grid, tasks, todo, executor, log, timing, progress)
+    failed = _run_cells(sweep, grid, tasks, todo, ex, log, timing, progress)
     log.rewrite(order)
     timing.rewrite(order)
     if failed:
@@ -210,14 +218,14 @@ def run_sweep(sweep: Sweep, out: Path, executor: ExecutorSpec, *, resume: bool =
     return _write_results(sweep, out, log, order, len(todo) - len(failed), failed)
 
 
-def _run_cells(sweep: Sweep, grid: list[Cell], tasks: list[Task], todo: list[int], executor: ExecutorSpec,
+def _run_cells(sweep: Sweep, grid: list[Cell], tasks: list[Task], todo: list[int], ex: Executor,
                log: RowLog, timing: RowLog, progress: bool) -> list[tuple[Cell, str]]:
     from tqdm import tqdm
 
     failed: list[tuple[Cell, str]] = []
     bar = tqdm(total=len(todo), unit="run", disable=not progress, file=sys.stderr, dynamic_ncols=True)
     try:
-        for j, outcome in execute(executor, [tasks[i] for i in todo]):
+        for j, outcome in ex.run([tasks[i] for i in todo]):
             cell = grid[todo[j]]
             key = dict(zip(log.key_columns, (*cell.values, cell.seed)))
             if outcome.metrics is None:

@@ -71,17 +71,61 @@ def parse_executor(text: str) -> ExecutorSpec:
     return ExecutorSpec(kind, int(n))
 
 
-def execute(spec: ExecutorSpec, tasks: Sequence[Task]) -> Iterator[tuple[int, Outcome]]:
-    """Run every task; yield (its number, its outcome) as each finishes."""
-    if not tasks:
-        return
-    if spec.kind == "local" and spec.workers == 1:
-        for i, (cfg, name) in enumerate(tasks):
-            yield i, run_cell(cfg, name)
-    elif spec.kind == "local":
-        yield from _pool(spec.workers, tasks)
-    else:
-        yield from _dask(spec, tasks)
+class Executor:
+    """An executor ready to take cells: `run` yields (task number, outcome) as each finishes."""
+
+    def __init__(self, spec: ExecutorSpec) -> None:
+        self.spec = spec
+        self._client: Any = None
+        self._cluster: Any = None
+        if spec.kind in ("dask", "dask-local"):
+            self._connect()
+
+    def _connect(self) -> None:
+        """Start the LocalCluster or reach the scheduler now, so a wrong address fails before any work."""
+        spec = self.spec
+        try:
+            import logging
+
+            from distributed import Client, LocalCluster
+        except ImportError:
+            raise UsageError(f"hil sweep: --executor {spec}: dask.distributed is not installed "
+                             "(pip install 'flexsort[dask]')") from None
+        if spec.kind == "dask-local":
+            self._cluster = LocalCluster(n_workers=spec.workers, threads_per_worker=1, processes=True,
+                                         dashboard_address=None, silence_logs=logging.ERROR)
+            self._client = Client(self._cluster)
+            return
+        try:
+            self._client = Client(f"tcp://{spec.address}", timeout="10s")
+        except (OSError, TimeoutError) as e:
+            raise UsageError(f"hil sweep: --executor {spec}: no Dask scheduler answers there ({e})") from None
+
+    def run(self, tasks: Sequence[Task]) -> Iterator[tuple[int, Outcome]]:
+        """Run every task; yield (its number, its outcome) as each finishes."""
+        if not tasks:
+            return
+        if self._client is not None:
+            yield from _dask(self._client, tasks)
+        elif self.spec.workers == 1:
+            for i, (cfg, name) in enumerate(tasks):
+                yield i, run_cell(cfg, name)
+        else:
+            yield from _pool(self.spec.workers, tasks)
+
+    def close(self) -> None:
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+        if self._cluster is not None:
+            self._cluster.close()
+            self._cluster = None
+
+    def __enter__(self) -> "Executor":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def _pool(workers: int, tasks: Sequence[Task]) -> Iterator[tuple[int, Outcome]]:
@@ -103,35 +147,15 @@ def _pool(workers: int, tasks: Sequence[Task]) -> Iterator[tuple[int, Outcome]]:
                 f.cancel()
 
 
-def _dask(spec: ExecutorSpec, tasks: Sequence[Task]) -> Iterator[tuple[int, Outcome]]:
-    try:
-        import logging
+def _dask(client: Any, tasks: Sequence[Task]) -> Iterator[tuple[int, Outcome]]:
+    from distributed import as_completed
 
-        from distributed import Client, LocalCluster, as_completed
-    except ImportError:
-        raise UsageError(f"hil sweep: --executor {spec}: dask.distributed is not installed "
-                         "(pip install 'flexsort[dask]')") from None
-    cluster = None
-    if spec.kind == "dask-local":
-        cluster = LocalCluster(n_workers=spec.workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR)
-        client = Client(cluster)
-    else:
-        try:
-            client = Client(f"tcp://{spec.address}", timeout="10s")
-        except (OSError, TimeoutError) as e:
-            raise UsageError(f"hil sweep: --executor {spec}: no Dask scheduler answers there ({e})") from None
+    futures = {client.submit(run_cell, cfg, name, pure=False): i for i, (cfg, name) in enumerate(tasks)}
     try:
-        futures = {client.submit(run_cell, cfg, name, pure=False): i for i, (cfg, name) in enumerate(tasks)}
-        try:
-            for f in as_completed(futures):
-                try:
-                    yield futures[f], f.result()
-                except Exception as e:  # noqa: BLE001  (a lost worker, a task Dask gave up on)
-                    yield futures[f], Outcome(None, f"{type(e).__name__}: {e}".splitlines()[0], "dask")
-        finally:
-            client.cancel(list(futures))
+        for f in as_completed(futures):
+            try:
+                yield futures[f], f.result()
+            except Exception as e:  # noqa: BLE001  (a lost worker, a task Dask gave up on)
+                yield futures[f], Outcome(None, f"{type(e).__name__}: {e}".splitlines()[0], "dask")
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        client.cancel(list(futures))
