@@ -75,7 +75,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     from hil.sweep import register as register_sweep
 
-    register_sweep(hsub, resolve_scenario, _progress_args)
+    sw = register_sweep(hsub, resolve_scenario)
+    add_config_args(sw)
+    _progress_args(sw)
 
 
 def _progress_args(p: argparse.ArgumentParser) -> None:

@@ -6,12 +6,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import textwrap
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from foundation.errors import UsageError
-from host.cli import add_config_args
 from host.config import Config
 from hil.sweep_exec import Executor, ExecutorSpec, Task, parse_executor
 from hil.sweep_spec import Cell, Sweep, base_config, cell_config, cells, check_axes, find_sweep_file, \
@@ -29,19 +29,20 @@ class _AxisAction(argparse.Action):
         ns.axes = [*(ns.axes or []), (self.option_strings[0], value)]
 
 
-def register(hsub: argparse._SubParsersAction, resolve_scenario: Callable[[str], Path],
-             progress_args: Callable[[argparse.ArgumentParser], None]) -> None:
-    """Add `hil sweep` (its SCENARIO found by the caller's `resolve_scenario`)."""
+def register(hsub: argparse._SubParsersAction, resolve_scenario: Callable[[str], Path]) -> argparse.ArgumentParser:
+    """Add `hil sweep` (its SCENARIO found by the caller's `resolve_scenario`); the caller adds the
+    --config/--set and progress options every `hil` action shares."""
     sw = hsub.add_parser(
         "sweep", help="a scenario over a grid of config values × seeds: sweep.csv, summary, envelope, plots",
-        description="Run SCENARIO once per cell of the grid (every combination of the --vary/--values axes, "
-                    "first axis outermost) and seed, each a full `hil run`, on this process, a process pool or "
-                    "Dask. Writes into --out: sweep.csv (one row per cell × seed: the varied keys, the seed, "
-                    "every scalar of `hil run --json` but the wall-clock two, which go to timing.csv), "
-                    "summary.csv (per cell: mean and worst over the seeds), envelope.csv (for each value of the "
-                    "first axis the largest value of the second with performance and accuracy at or above the "
-                    "thresholds, and what limits it) and the plots performance.png, accuracy.png, onset_p99.png, "
-                    "envelope.png. Rows are written as cells finish: --resume after a kill runs only the rest.",
+        description=textwrap.fill(
+            "Run SCENARIO once per cell of the grid (every combination of the --vary/--values axes, first axis "
+            "outermost) and seed, each a full `hil run`, on this process, a process pool or Dask. Writes into "
+            "--out: sweep.csv (one row per cell × seed: the varied keys, the seed, every scalar of `hil run "
+            "--json` but the wall-clock two, which go to timing.csv), summary.csv (per cell: mean and worst over "
+            "the seeds), envelope.csv (for each value of the first axis, the range of the second where the worst "
+            "performance, accuracy and coal ejected keep their thresholds, and what limits it) and the plots "
+            "performance.png, accuracy.png, onset_p99.png, envelope.png. Rows are written as cells finish: "
+            "--resume after a kill runs only the rest.", 100),
         epilog="examples: flexsort hil sweep latency --out out/latency --executor local:2\n"
                "          flexsort hil sweep paper --vary belt.speed_mps=1.0:1.6:4 \\\n"
                "              --values host.strategy=depth-fixed,flexible --seeds 2 --set sim.duration_s=60 "
@@ -52,7 +53,6 @@ def register(hsub: argparse._SubParsersAction, resolve_scenario: Callable[[str],
     sw.add_argument("scenario", nargs="?", metavar="SCENARIO|SWEEP",
                     help="a sweep file (a path, or a name in config/sweeps/, e.g. latency) or a scenario (a path, "
                          "or a name in config/scenarios/); the options below add to a sweep file's")
-    add_config_args(sw)
     sw.add_argument("--vary", action=_AxisAction, metavar="KEY=START:STOP:N", dest="axes",
                     help="an axis of N evenly spaced values from START to STOP (both included; repeatable)")
     sw.add_argument("--values", action=_AxisAction, metavar="KEY=A,B,C", dest="axes",
@@ -71,8 +71,11 @@ def register(hsub: argparse._SubParsersAction, resolve_scenario: Callable[[str],
                     help="the envelope's sorting performance threshold (default 0.97)")
     sw.add_argument("--accuracy-min", type=float, metavar="A",
                     help="the envelope's sorting accuracy threshold (default 0.95)")
-    progress_args(sw)
+    sw.add_argument("--coal-ejected-max", type=float, metavar="F",
+                    help="the envelope's limit on coal landing in the gangue chute, a fraction of all coal "
+                         "(default 0.05)")
     sw.set_defaults(func=lambda args: sweep_command(args, resolve_scenario), axes=[])
+    return sw
 
 
 def build_sweep(args: argparse.Namespace, resolve_scenario: Callable[[str], Path]) -> Sweep:
@@ -96,6 +99,8 @@ def build_sweep(args: argparse.Namespace, resolve_scenario: Callable[[str], Path
         sweep.performance_min = threshold(args.performance_min, "hil sweep: --performance-min")
     if args.accuracy_min is not None:
         sweep.accuracy_min = threshold(args.accuracy_min, "hil sweep: --accuracy-min")
+    if args.coal_ejected_max is not None:
+        sweep.coal_ejected_max = threshold(args.coal_ejected_max, "hil sweep: --coal-ejected-max")
     check_axes(sweep)
     return sweep
 
@@ -120,12 +125,13 @@ class SweepResult:
     def report(self) -> str:
         s = self.sweep
         lines = [f"{self.rows} runs in {self.out / 'sweep.csv'} ({self.ran} run now); "
-                 f"envelope: worst of the seeds with performance >= {s.performance_min:g} and accuracy >= "
-                 f"{s.accuracy_min:g}"]
+                 f"envelope: worst of the seeds with performance >= {s.performance_min:g}, accuracy >= "
+                 f"{s.accuracy_min:g}, coal ejected <= {s.coal_ejected_max:g}"]
         scan = s.axes[1] if len(s.axes) > 1 else s.axes[0]
         lead = [a.key for a in s.axes[2:]] + ([s.axes[0].key] if len(s.axes) > 1 else [])
-        head = [*lead, f"largest {scan.key}", "then", "limited by"]
-        body = [[*(str(r.get(k, "")) for k in lead), _txt(r.get(f"{scan.key}_max"), "none"),
+        head = [*lead, f"from {scan.key}", "up to", "then", "limited by"]
+        body = [[*(str(r.get(k, "")) for k in lead), _txt(r.get(f"{scan.key}_min"), "none"),
+                 _txt(r.get(f"{scan.key}_max"), "-"),
                  _txt(r.get(f"{scan.key}_first_failing"), "-"),
                  _limit(r)] for r in self.envelope]
         widths = [max(len(x) for x in col) for col in zip(head, *body)]
@@ -141,7 +147,7 @@ def _limit(row: dict[str, Any]) -> str:
     """'sorting_accuracy 0.9412': the figures that fell short at the first failing value."""
     if not row.get("limited_by"):
         return "nothing in the range"
-    return ", ".join(f"{c} {_txt(row.get(f'{c}_worst_at_failing'), '-')}" if c.startswith("sorting_") else c
+    return ", ".join(f"{c} {_txt(row.get(f'{c}_worst_at_failing'), '-')}" if c != "no result" else c
                      for c in row["limited_by"].split(", "))
 
 
@@ -201,7 +207,8 @@ def _sweep_on(ex: Executor, sweep: Sweep, out: Path, base: Config, grid: list[Ce
     (out / SPEC_FILE).write_text(json.dumps({
         "identity": sweep.identity(), "axes": {a.key: list(a.values) for a in sweep.axes}, "seeds": sweep.seeds,
         "first_seed": int(base.sim.seed), "executor": str(executor),
-        "performance_min": sweep.performance_min, "accuracy_min": sweep.accuracy_min}, indent=2) + "\n",
+        "performance_min": sweep.performance_min, "accuracy_min": sweep.accuracy_min,
+        "coal_ejected_max": sweep.coal_ejected_max}, indent=2) + "\n",
         encoding="utf-8")
     order = [(*c.values, str(c.seed)) for c in grid]
     todo = [i for i, k in enumerate(order) if k not in log.rows]

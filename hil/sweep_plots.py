@@ -18,7 +18,7 @@ from typing import Any
 from matplotlib.figure import Figure
 
 from hil.sweep_spec import Axis, Sweep
-from hil.sweep_summary import ACCURACY, PERFORMANCE, CellStats, Point, envelope_rows, ordered, passes
+from hil.sweep_summary import ACCURACY, COAL, PERFORMANCE, CellStats, Point, envelope_rows, ordered, passes
 
 LABELS = {PERFORMANCE: "sorting performance", ACCURACY: "sorting accuracy"}
 P99, FLOOR = "blow_onset_error_mm_p99", "blow_onset_floor_mm"
@@ -121,7 +121,8 @@ def envelope_figure(sweep: Sweep, stats: dict[Point, CellStats], extra: tuple[st
     axes = sweep.axes
     fig = Figure(figsize=(8, 5.5))
     ax = fig.add_subplot()
-    rule = f"performance ≥ {sweep.performance_min:g} and accuracy ≥ {sweep.accuracy_min:g}"
+    rule = (f"performance ≥ {sweep.performance_min:g}, accuracy ≥ {sweep.accuracy_min:g}, "
+            f"coal ejected ≤ {sweep.coal_ejected_max:g}")
     xs, xnum = _positions(axes[0])
     _, rows = envelope_rows(sweep, stats)
     rows = [r for r in rows if tuple(r.get(a.key) for a in axes[2:]) == extra]
@@ -145,15 +146,19 @@ def envelope_figure(sweep: Sweep, stats: dict[Point, CellStats], extra: tuple[st
             if not ok:
                 tag = "P" if PERFORMANCE in short else ""
                 tag += "A" if ACCURACY in short else ""
+                tag += "C" if COAL in short else ""
                 ax.annotate(tag or "?", (xnum[i], ynum[j]), textcoords="offset points", xytext=(5, 3), fontsize=7,
                             color="red")
-        by_first = {r[axes[0].key]: r.get(f"{axes[1].key}_max") for r in rows}
-        env = [np.nan if by_first.get(a) is None else ynum[ys.index(by_first[a])] for a in xs]
-        ax.plot(xnum, env, "-", color="black", lw=2, label=f"envelope: largest {axes[1].key}")
+        for end, style, what in (("max", "-", "envelope: largest"), ("min", "--", "lower edge: smallest passing")):
+            by_first = {r[axes[0].key]: r.get(f"{axes[1].key}_{end}") for r in rows}
+            edge = [np.nan if by_first.get(a) is None else ynum[ys.index(by_first[a])] for a in xs]
+            if end == "min" and all(v is None or v == ys[0] for v in by_first.values()):
+                continue  # every run passes from the smallest value up: no lower edge to draw
+            ax.plot(xnum, edge, style, color="black", lw=2 if end == "max" else 1, label=f"{what} {axes[1].key}")
         if axes[1].numeric() is None:
             ax.set_yticks(ynum, ys)
         ax.set_ylabel(axes[1].key)
-        ax.legend(fontsize=8, title="o pass, x fail (P performance, A accuracy)", title_fontsize=7)
+        ax.legend(fontsize=8, title="o pass, x fail (P performance, A accuracy, C coal ejected)", title_fontsize=7)
         title = f"envelope: largest {axes[1].key} for each {axes[0].key} with {rule} (worst of {_seeds(stats)} seeds)"
     if axes[0].numeric() is None:
         ax.set_xticks(xnum, xs)

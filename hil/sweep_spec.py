@@ -45,6 +45,7 @@ class Sweep:
     seeds: int = 1
     performance_min: float = 0.97
     accuracy_min: float = 0.95
+    coal_ejected_max: float = 0.05  # coal landing in the gangue chute, a fraction of all coal
 
     def identity(self) -> dict[str, Any]:
         """What must not change between a sweep and its `--resume` (values and seeds may grow)."""
@@ -154,6 +155,7 @@ def read_sweep_file(path: Path, resolve_scenario: Any) -> Sweep:
         set = ["sim.duration_s=60"]        # fixed overrides
         performance_min = 0.97             # the envelope's thresholds (optional)
         accuracy_min = 0.95
+        coal_ejected_max = 0.05
         [[axis]]
         key = "valves.open_latency_s"
         range = [0.004, 0.008, 5]          # START, STOP, N (or: values = [...])
@@ -165,10 +167,11 @@ def read_sweep_file(path: Path, resolve_scenario: Any) -> Sweep:
         raise UsageError(f"{where}: cannot read: {e}") from None
     except tomllib.TOMLDecodeError as e:
         raise UsageError(f"{where}: not valid TOML: {e}") from None
-    unknown = sorted(set(data) - {"scenario", "seeds", "set", "axis", "performance_min", "accuracy_min"})
+    unknown = sorted(set(data) - {"scenario", "seeds", "set", "axis", "performance_min", "accuracy_min",
+                                 "coal_ejected_max"})
     if unknown:
         raise UsageError(f"{where}: unknown entry {unknown[0]!r} (scenario, seeds, set, axis, "
-                         "performance_min, accuracy_min)")
+                         "performance_min, accuracy_min, coal_ejected_max)")
     scen = data.get("scenario")
     scenario: Path | None = None
     if scen is not None:
@@ -199,7 +202,7 @@ def read_sweep_file(path: Path, resolve_scenario: Any) -> Sweep:
     for name in ("seeds",):
         if name in data:
             sweep.seeds = _positive_int(data[name], f"{where}: seeds")
-    for name in ("performance_min", "accuracy_min"):
+    for name in ("performance_min", "accuracy_min", "coal_ejected_max"):
         if name in data:
             setattr(sweep, name, threshold(data[name], f"{where}: {name}"))
     return sweep

@@ -5,10 +5,11 @@ the figures that have a good direction, the worst (the lowest performance or acc
 error, late or missed count; the bias furthest from zero).
 
 envelope: for each value of the first axis (and each combination of the axes after the second),
-the largest value of the second axis up to which the worst performance and accuracy over the seeds
-stay at or above their thresholds, walking the second axis up from its smallest value; the first
-value past it and the figure that fell short there name what limits the line. With one axis, the
-same walk along it.
+walking the second axis up from its smallest value: the first value at which the worst performance
+and accuracy over the seeds are at or above their thresholds and the worst coal ejected (a fraction
+of the coal: landed in the gangue chute) at or below its (`_min`), the largest value up to which
+they stay there (`_max`), the value after it and the figures that fell short there (what limits the
+line). With one axis, the same walk along it.
 """
 from __future__ import annotations
 
@@ -21,7 +22,8 @@ from typing import Any
 from hil.sweep_spec import Axis, Sweep
 from hil.sweep_store import SEED_COLUMN
 
-PERFORMANCE, ACCURACY = "sorting_performance", "sorting_accuracy"
+PERFORMANCE, ACCURACY, COAL = "sorting_performance", "sorting_accuracy", "coal_ejected_fraction"
+LIMITS = (PERFORMANCE, ACCURACY, COAL)  # what the envelope holds to its thresholds
 HIGHER_BETTER = (PERFORMANCE, ACCURACY)
 LOWER_BETTER = ("coal_ejected", "late_plans", "missed_plans", "gangue_not_planned", "blow_onset_error_mm",
                 "watchdog_trips", "clamped", "rejected", "network_lost", "air_nl")
@@ -128,7 +130,8 @@ def ordered(axis: Axis) -> list[str]:
 
 
 def passes(s: CellStats | None, sweep: Sweep) -> tuple[bool, list[str]]:
-    """Whether a point keeps both thresholds over all its seeds, and the figures that fall short."""
+    """Whether a point keeps the thresholds over all its seeds (performance and accuracy at or
+    above theirs, the coal ejected at or below its), and the figures that fall short."""
     if s is None:
         return False, ["no result"]
     short = []
@@ -136,6 +139,9 @@ def passes(s: CellStats | None, sweep: Sweep) -> tuple[bool, list[str]]:
         v = s.worst.get(c)
         if v is None or v < lim:
             short.append(c)
+    coal = s.worst.get(COAL)
+    if coal is not None and coal > sweep.coal_ejected_max:
+        short.append(COAL)
     return not short, short
 
 
@@ -146,36 +152,54 @@ def envelope_rows(sweep: Sweep, stats: dict[Point, CellStats]) -> tuple[list[str
     lead = [axes[0]] if len(axes) > 1 else []
     rest = axes[2:]
     header = [a.key for a in [*rest, *lead]] + [
-        f"{scan.key}_max", f"{PERFORMANCE}_worst", f"{ACCURACY}_worst", f"{scan.key}_first_failing",
-        "limited_by", f"{PERFORMANCE}_worst_at_failing", f"{ACCURACY}_worst_at_failing", "note"]
+        f"{scan.key}_min", f"{scan.key}_max", *(f"{c}_worst" for c in LIMITS),
+        f"{scan.key}_first_failing", "limited_by", *(f"{c}_worst_at_failing" for c in LIMITS), "note"]
     out = []
     for extra in itertools.product(*(a.values for a in rest)):
         for first in (ordered(lead[0]) if lead else [None]):
             row: dict[str, Any] = dict(zip([a.key for a in rest], extra))
             if first is not None:
                 row[lead[0].key] = first
-            best: str | None = None
-            for v in ordered(scan):
-                point = _point(axes, first, v, extra)
-                ok, short = passes(stats.get(point), sweep)
-                s = stats.get(point)
-                if ok:
-                    best = v
-                    row[f"{scan.key}_max"] = v
-                    row[f"{PERFORMANCE}_worst"] = s.worst.get(PERFORMANCE) if s else None
-                    row[f"{ACCURACY}_worst"] = s.worst.get(ACCURACY) if s else None
-                    continue
-                row[f"{scan.key}_first_failing"] = v
-                row["limited_by"] = ", ".join(short)
-                for c in (PERFORMANCE, ACCURACY):
-                    row[f"{c}_worst_at_failing"] = s.worst.get(c) if s else None
-                break
-            if best is None:
-                row["note"] = f"fails already at the smallest {scan.key}"
-            elif f"{scan.key}_first_failing" not in row:
-                row["note"] = f"the whole range of {scan.key} passes: the limit lies beyond it"
-            out.append(row)
+            out.append(_walk(sweep, scan, [stats.get(_point(axes, first, v, extra)) for v in ordered(scan)],
+                             row))
     return header, out
+
+
+def _walk(sweep: Sweep, scan: Axis, cells: list[CellStats | None],
+          row: dict[str, Any]) -> dict[str, Any]:
+    """Up the scanned axis: the first passing value, the last of the passing run from it, the value
+    after it and what fell short there."""
+    vals = ordered(scan)
+    verdicts = [passes(s, sweep) for s in cells]
+    lo = next((i for i, (ok, _) in enumerate(verdicts) if ok), None)
+    if lo is None:
+        fail = 0
+        row["note"] = f"fails at every {scan.key} of the sweep"
+    else:
+        hi = lo
+        while hi + 1 < len(vals) and verdicts[hi + 1][0]:
+            hi += 1
+        s = cells[hi]
+        row[f"{scan.key}_min"], row[f"{scan.key}_max"] = vals[lo], vals[hi]
+        for c in LIMITS:
+            row[f"{c}_worst"] = s.worst.get(c) if s else None
+        notes = []
+        if lo > 0:
+            notes.append(f"fails below {vals[lo]} ({', '.join(verdicts[lo - 1][1])} at {vals[lo - 1]})")
+        again = [vals[i] for i in range(hi + 1, len(vals)) if verdicts[i][0]]
+        if again:
+            notes.append(f"passes again at {', '.join(again)}: more seeds would tell")
+        if hi + 1 == len(vals):
+            notes.append(f"passes up to the largest {scan.key} of the sweep: the limit lies beyond it")
+        row["note"] = "; ".join(notes)
+        fail = hi + 1 if hi + 1 < len(vals) else None
+    if fail is not None:
+        s = cells[fail]
+        row[f"{scan.key}_first_failing"] = vals[fail]
+        row["limited_by"] = ", ".join(verdicts[fail][1])
+        for c in LIMITS:
+            row[f"{c}_worst_at_failing"] = s.worst.get(c) if s else None
+    return row
 
 
 def _point(axes: list[Axis], first: str | None, scanned: str, extra: tuple[str, ...]) -> Point:

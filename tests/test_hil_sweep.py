@@ -71,17 +71,19 @@ def test_sweep_csv_has_the_grid_and_every_scalar_of_hil_run(local_sweep: Path, c
     assert float(s["blow_onset_error_mm_p99_worst"]) == max(p99)
 
 
-def _envelope_by_hand(summary: list[dict[str, str]], pmin: float, amin: float) -> dict[str, str]:
+def _envelope_by_hand(summary: list[dict[str, str]], pmin: float, amin: float) -> dict[str, tuple[str, str]]:
+    """(first passing speed, last of the passing run from it) per latency."""
     out = {}
     for lat in ("0.004", "0.005", "0.006"):
-        best = ""
+        ok = []
         for v in ("1.3", "1.4", "1.5"):
             s = next(r for r in summary if r["valves.open_latency_s"] == lat and r["belt.speed_mps"] == v)
-            if float(s["sorting_performance_worst"]) >= pmin and float(s["sorting_accuracy_worst"]) >= amin:
-                best = v
-            else:
-                break
-        out[lat] = best
+            ok.append(float(s["sorting_performance_worst"]) >= pmin and float(s["sorting_accuracy_worst"]) >= amin)
+        lo = ok.index(True) if True in ok else None
+        hi = lo
+        while hi is not None and hi + 1 < 3 and ok[hi + 1]:
+            hi += 1
+        out[lat] = ("", "") if lo is None else (("1.3", "1.4", "1.5")[lo], ("1.3", "1.4", "1.5")[hi])
     return out
 
 
@@ -89,8 +91,18 @@ def test_envelope_csv_walks_the_second_axis(local_sweep: Path) -> None:
     env = _rows(local_sweep / "envelope.csv")
     summary = _rows(local_sweep / "summary.csv")
     assert [r["valves.open_latency_s"] for r in env] == ["0.004", "0.005", "0.006"]
-    assert {r["valves.open_latency_s"]: r["belt.speed_mps_max"] for r in env} == \
+    assert {r["valves.open_latency_s"]: (r["belt.speed_mps_min"], r["belt.speed_mps_max"]) for r in env} == \
         _envelope_by_hand(summary, 0.97, 0.95)
+    # with thresholds every cell meets, the envelope is the whole range
+    from hil.sweep_spec import Axis, Sweep
+    from hil.sweep_summary import envelope_rows, per_cell
+
+    sweep = Sweep(None, "paper", axes=[Axis("valves.open_latency_s", ("0.004", "0.005", "0.006")),
+                                       Axis("belt.speed_mps", ("1.5", "1.3", "1.4"))],
+                  performance_min=0.0, accuracy_min=0.0)
+    _, rows = envelope_rows(sweep, per_cell(sweep, _rows(local_sweep / "sweep.csv")))
+    assert [(r["belt.speed_mps_min"], r["belt.speed_mps_max"]) for r in rows] == [("1.3", "1.5")] * 3
+    assert all("beyond" in r["note"] and "limited_by" not in r for r in rows)
     for r in env:
         if r["belt.speed_mps_first_failing"]:
             assert r["limited_by"] and set(r["limited_by"].split(", ")) <= {"sorting_performance", "sorting_accuracy"}
