@@ -5,7 +5,8 @@ sweep.csv files are the same bytes.
 
     .venv/bin/python benchmarks/bench_sweep.py [--duration-s 30] [--seeds 2] [--repeat 2]
 
-The grid: paper, valves.open_latency_s 4-6 ms (3) × belt.speed_mps 1.3-1.5 (3) × seeds; with
+Also the time to start and stop each executor's workers alone, and the machine's load average
+(the wall-clock ratios mean little on a machine other jobs load). The grid: paper, valves.open_latency_s 4-6 ms (3) × belt.speed_mps 1.3-1.5 (3) × seeds; with
 `--repeat` the executors take turns (one, local:2, dask-local:2, one, ...) and the median counts.
 """
 from __future__ import annotations
@@ -13,13 +14,14 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import os
 import statistics
 import tempfile
 import time
 from pathlib import Path
 
 from hil.sweep import run_sweep
-from hil.sweep_exec import parse_executor
+from hil.sweep_exec import Executor, parse_executor
 from hil.sweep_spec import Sweep, parse_range
 
 PAPER = Path(__file__).resolve().parents[1] / "config" / "scenarios" / "paper.toml"
@@ -38,10 +40,16 @@ def main() -> None:
                         parse_range("belt.speed_mps", "1.3:1.5:3")])
     runs = 9 * args.seeds
     walls: dict[str, list[float]] = {e: [] for e in EXECUTORS}
+    starts: dict[str, list[float]] = {e: [] for e in EXECUTORS}
     csvs: dict[str, bytes] = {}
+    load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.repeat):
             for e in EXECUTORS:
+                t = time.perf_counter()
+                with contextlib.redirect_stderr(io.StringIO()), Executor(parse_executor(e)):
+                    pass  # starting (and stopping) the workers alone: the pool starts them on first use
+                starts[e].append(time.perf_counter() - t)
                 out = Path(tmp) / f"{e.replace(':', '_')}-{r}"
                 t = time.perf_counter()
                 with contextlib.redirect_stderr(io.StringIO()):
@@ -54,11 +62,15 @@ def main() -> None:
     base = statistics.median(walls["local"])
     print(f"grid: paper, 3 valve latencies × 3 belt speeds × {args.seeds} seeds = {runs} runs of "
           f"{args.duration_s:g} s simulated; median of {args.repeat} (wall includes starting the workers)")
-    print(f"{'executor':<14} {'wall s (each)':<22} {'median s':>9} {'cells/hour':>11} {'× one process':>14}")
+    print(f"load average (1 min) {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end, "
+          f"on {os.cpu_count()} cores")
+    print(f"{'executor':<14} {'wall s (each)':<22} {'median s':>9} {'cells/hour':>11} {'× one process':>14} "
+          f"{'start+stop s':>13}")
     for e in EXECUTORS:
         m = statistics.median(walls[e])
         each = ", ".join(f"{w:.1f}" for w in walls[e])
-        print(f"{e:<14} {each:<22} {m:>9.1f} {runs / m * 3600:>11.0f} {base / m:>14.2f}")
+        print(f"{e:<14} {each:<22} {m:>9.1f} {runs / m * 3600:>11.0f} {base / m:>14.2f} "
+              f"{statistics.median(starts[e]):>13.1f}")
     print(f"sweep.csv identical on all three: {same}")
     if not same:
         raise SystemExit(1)

@@ -67,8 +67,8 @@ def metric_figure(sweep: Sweep, stats: dict[Point, CellStats], metric: str, extr
     else:
         ys, _ = _positions(axes[1])
         grid = np.full((len(ys), len(xs)), np.nan)
-        for (i, x), (j, y) in itertools.product(enumerate(xs), enumerate(ys)):
-            s = stats.get(_point(axes, x, y, extra))
+        for (i, a), (j, b) in itertools.product(enumerate(xs), enumerate(ys)):
+            s = stats.get(_point(axes, a, b, extra))
             m = _get(s, metric, "mean")
             if m is None:
                 continue
@@ -151,7 +151,7 @@ def envelope_figure(sweep: Sweep, stats: dict[Point, CellStats], extra: tuple[st
                             color="red")
         for end, style, what in (("max", "-", "envelope: largest"), ("min", "--", "lower edge: smallest passing")):
             by_first = {r[axes[0].key]: r.get(f"{axes[1].key}_{end}") for r in rows}
-            edge = [np.nan if by_first.get(a) is None else ynum[ys.index(by_first[a])] for a in xs]
+            edge = [ynum[ys.index(str(by_first[a]))] if by_first.get(a) is not None else np.nan for a in xs]
             if end == "min" and all(v is None or v == ys[0] for v in by_first.values()):
                 continue  # every run passes from the smallest value up: no lower edge to draw
             ax.plot(xnum, edge, style, color="black", lw=2 if end == "max" else 1, label=f"{what} {axes[1].key}")

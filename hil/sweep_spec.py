@@ -250,7 +250,7 @@ def check_axes(sweep: Sweep) -> None:
 
 def cells(sweep: Sweep, base_seed: int) -> list[Cell]:
     """The grid, first axis outermost, seeds innermost: base_seed, base_seed + 1, ..."""
-    out = []
+    out: list[Cell] = []
     for values in itertools.product(*(a.values for a in sweep.axes)):
         for s in range(sweep.seeds):
             out.append(Cell(len(out), tuple(values), base_seed + s))

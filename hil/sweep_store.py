@@ -98,8 +98,7 @@ class RowLog:
         row = {k: cell_text(v) for k, v in values.items()}
         if self._f is None:
             new = self.header is None
-            if new:
-                self.header = list(row)
+            self.header = list(row) if self.header is None else self.header
             self._f = open(self.path, "a" if not new else "w", encoding="utf-8", newline="")
             if new:
                 self._f.write(_line(self.header))

@@ -108,9 +108,9 @@ def summary_rows(sweep: Sweep, stats: dict[Point, CellStats], grid: list[Point])
         header += [f"{c}_mean"] + ([f"{c}_worst"] if has_direction(c) else [])
     out = []
     for p in grid:
-        s = stats.get(p)
-        if s is None:
+        if p not in stats:
             continue
+        s = stats[p]
         row: dict[str, Any] = dict(zip(header, p))
         row["seeds"] = s.seeds
         for c in cols:
@@ -172,6 +172,7 @@ def _walk(sweep: Sweep, scan: Axis, cells: list[CellStats | None],
     vals = ordered(scan)
     verdicts = [passes(s, sweep) for s in cells]
     lo = next((i for i, (ok, _) in enumerate(verdicts) if ok), None)
+    fail: int | None
     if lo is None:
         fail = 0
         row["note"] = f"fails at every {scan.key} of the sweep"

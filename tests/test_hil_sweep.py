@@ -280,7 +280,7 @@ def test_sweep_file(tmp_path: Path, capsys) -> None:
     assert [(r["vision.latency_s"], r["host.strategy"], r["strategy"]) for r in rows] == [
         ("0.02", "depth-fixed", "depth-fixed"), ("0.02", "flexible", "flexible"),
         ("0.04", "depth-fixed", "depth-fixed"), ("0.04", "flexible", "flexible")]
-    assert "largest host.strategy" in p.stdout
+    assert "from host.strategy" in p.stdout and "up to" in p.stdout
     # a sweep that already ran is not overwritten; --resume with nothing left runs nothing
     assert_user_error(flexsort_here(capsys, "hil", "sweep", f, "--out", out), "already holds a sweep", "--resume")
     p = flexsort_here(capsys, "hil", "sweep", f, "--out", out, "--resume", "--no-progress")
@@ -312,3 +312,14 @@ def test_no_scheduler_is_one_line(tmp_path: Path, capsys) -> None:
     p = flexsort_here(capsys, "hil", "sweep", "paper", "--vary", "belt.speed_mps=1.3:1.4:2", "--set",
                       "sim.duration_s=2", "--out", tmp_path / "x", "--executor", f"dask://127.0.0.1:{_free_port()}")
     assert_user_error(p, "dask://127.0.0.1", "no Dask scheduler")
+
+
+def test_progress_bar_with_time_left_only_when_asked_or_on_a_terminal(tmp_path: Path, capsys) -> None:
+    base = ["hil", "sweep", "paper", "--vary", "belt.speed_mps=1.3:1.4:2", "--set", "sim.duration_s=2"]
+    p = flexsort_here(capsys, *base, "--out", tmp_path / "a", "--progress")
+    assert p.returncode == 0, p.stderr
+    bar = p.stderr.splitlines()[-1]
+    assert "2/2" in bar and "<" in bar and ("run/s" in bar or "s/run" in bar)  # done / total [elapsed<left, rate]
+    p = flexsort("hil", *base[1:], "--out", tmp_path / "b")  # stderr is a pipe: no bar
+    assert p.returncode == 0, p.stderr
+    assert "\r" not in p.stderr and "2/2" not in p.stderr
