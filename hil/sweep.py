@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from foundation.errors import UsageError
-from host.config import Config
+from foundation.config import Config
 from hil.sweep_exec import Executor, ExecutorSpec, Task, parse_executor
 from hil.sweep_spec import Cell, Sweep, base_config, cell_config, cells, check_axes, find_sweep_file, \
     parse_axis, read_sweep_file, threshold

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from foundation.errors import UsageError
-from host.config import Config
+from foundation.config import Config
 
 Task = tuple[Config, str]  # a cell's configuration and the scenario's name
 

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from foundation.errors import ConfigError, UsageError
-from host.config import REPO_CONFIG, Config, load_config, schema
+from foundation.config import REPO_CONFIG, Config, load_config, schema
 
 SWEEPS = REPO_CONFIG / "sweeps"
 SEED_KEY = "sim.seed"
