@@ -10,8 +10,8 @@ Usage (the HIL harness, the soft PLC, tests)::
         ev.lane, ev.on, ev.off, ev.mask        # ports opened, ports closed, the lane's new outputs
     t = fb.next_event_us(pulses_per_s)         # earliest time a scan would change anything
 
-`now_us` is the PLC's microsecond clock (an int; only its low 32 bits reach the image; it must
-not run backwards), `encoder` the belt count (any int, used as signed 32-bit with wrap-around).
+`now_us` is the PLC's microsecond clock (an int; only its low 32 bits reach the image; elapsed
+times are (now - then) mod 2³² as in the ST, also when it steps backwards), `encoder` the belt count (any int, used as signed 32-bit with wrap-around).
 A scan reads only the host-owned bytes of `image` (write_index, host_heartbeat, the plan ring)
 and writes only PLC-owned bytes.
 
@@ -128,7 +128,7 @@ class FunctionBlock:
         self.started = False
         self.tripped = True
         self._last_hb = 0
-        self._hb_u = 0
+        self._hb_u = self._hb_raw = 0
         self._now_u = self._enc_u = 0
         self._now = self._enc = 0
         self._accepted = self._last_wi = 0
@@ -178,12 +178,15 @@ class FunctionBlock:
             self._now, self._enc = now, enc
             self._start(image, now, enc)
         else:
-            self._now_u += (now - self._now) & M32
+            tick = ((now - self._now + 0x80000000) & M32) - 0x80000000
+            self._now_u += tick
             step = ((enc - self._enc + 0x80000000) & M32) - 0x80000000
             self._enc_u += step
             self._now, self._enc = now, enc
             if step < 0 and self._pending:
                 self._rekey()
+            if tick < 0:
+                self._rekey_clock()
         self.plc_heartbeat = (self.plc_heartbeat + 1) & M32
         off, block = self._host
         wi, hb = block.unpack_from(image, off)
@@ -200,7 +203,7 @@ class FunctionBlock:
         self._last_wi = wi
         # 2. watchdog
         if hb != self._last_hb:
-            self._last_hb, self._hb_u, self.tripped = hb, self._now_u, False
+            self._last_hb, self._hb_u, self._hb_raw, self.tripped = hb, self._now_u, now, False
         elif not self.tripped and self._now_u >= self._hb_u + self.params.watchdog_us:
             self._trip(image, touched)
         # 3. close
@@ -236,7 +239,7 @@ class FunctionBlock:
         self._accepted = self._last_wi = self.read_index
         self._last_hb = c.get(image, "host_heartbeat")
         self._now_u, self._enc_u = now, enc
-        self._hb_u = now
+        self._hb_u = self._hb_raw = now
         self.tripped = True
         self.started = True
         for slot in range(self._n_slots):
@@ -259,6 +262,15 @@ class FunctionBlock:
         at this scan, so the heap keeps the ST's rule d = fire_pulse - encoder (signed 32-bit)."""
         self._pending = [(self._enc_u + wrap_i32(self._fire[slot] - self._enc), slot) for _, slot in self._pending]
         heapq.heapify(self._pending)
+
+    def _rekey_clock(self) -> None:
+        """After the clock ran backwards: close times and the watchdog from the elapsed time as the
+        ST computes it, (now - then) mod 2**32."""
+        now, now_u = self._now, self._now_u
+        self._active = [(now_u + self._dur[slot] - ((now - self._on_us[slot]) & M32), slot)
+                        for _, slot in self._active]
+        heapq.heapify(self._active)
+        self._hb_u = now_u - ((now - self._hb_raw) & M32)
 
     def _trip(self, image: bytearray, touched: set[int]) -> None:
         """The host is gone: cut what blows, cancel what is pending or accepted in the ring."""

@@ -5,7 +5,7 @@ whole data-block image after every scan.
 A scenario is the host and the plant of one seed: entries at the boundaries (due now, just late,
 just in time), invalid ones, overlapping blows, full ring and pending table, heartbeat gaps long
 enough to trip the watchdog, stale and too-far writes of write_index, encoder jumps of any size
-(past 2**31 too) and FB restarts on the retained image.
+(past 2**31 too), clock steps (backwards too) and FB restarts on the retained image.
 """
 from __future__ import annotations
 
@@ -48,6 +48,8 @@ def compare(layout: Layout, params: FBParams, program: Program, seed: int, scans
     restart_count = 0
     for k in range(scans):
         now += params.scan_us + (rng.randrange(3 * params.scan_us) if rng.random() < 0.05 else 0)
+        if jumps and rng.random() < 0.004:  # the PLC clock steps (set, glitch): backwards or anywhere
+            now += rng.choice([-rng.randrange(1, 20_000), rng.randrange(2 ** 32)])
         enc += rng.choice([10, 14, 14, 20])
         if jumps and rng.random() < 0.01:
             enc += rng.choice([rng.randrange(-3000, 3000), rng.randrange(-2 ** 32, 2 ** 32),
