@@ -3,12 +3,15 @@
 Markup: `#name` a local of the block (SCL keeps the `#`, ST drops it); `@field` a header field of
 the data block, `@ring[i].field`, `@log[i].field`, `@slot[i].field`, `@valves[i]` its arrays (SCL: symbolic access
 to "FS_Data"; ST: big-endian registers of `Regs`); `CALL Log(...)` the fire-log function;
-`$NAME` a constant of the layout; `(* *)` comments. One statement per line. plc_logic.function_block is the
+`$NAME` a constant of the layout; `(* *)` comments; `BASE @slot[#i];` after an index changes
+(ST: the element's first register into a local, `slot_i`, that its field accesses add to;
+SCL: nothing). One statement per line. plc_logic.function_block is the
 executable reference of exactly this text.
 """
 
 LOG_BODY = """\
 #k := UDINT_TO_DINT(@fire_index MOD $LOG_CAP);
+BASE @log[#k];
 @log[#k].seq := #Seq;
 @log[#k].lane := #Lane;
 @log[#k].flags := #Flags;
@@ -59,6 +62,7 @@ IF NOT #Started THEN
     #Started := TRUE;
     #i := 0;
     WHILE #i < $PEND_CAP DO
+        BASE @slot[#i];
         IF @slot[#i].state = 2 THEN
             #t := #NowUs - @slot[#i].on_us;
             IF #t > @slot[#i].duration_us THEN
@@ -105,6 +109,7 @@ ELSIF NOT #Tripped AND #NowUs - #HbUs >= #WatchdogUs THEN
     @watchdog_trips := @watchdog_trips + 1;
     #i := 0;
     WHILE #i < $PEND_CAP DO
+        BASE @slot[#i];
         IF @slot[#i].state = 2 THEN
             {CUT}
             @slot[#i].state := 0;
@@ -117,6 +122,7 @@ ELSIF NOT #Tripped AND #NowUs - #HbUs >= #WatchdogUs THEN
     #ri := @read_index;
     WHILE #ri <> #Accepted DO
         #j := UDINT_TO_DINT(#ri MOD $RING_CAP);
+        BASE @ring[#j];
         {RING_CANCEL}
         #ri := #ri + 1;
         @read_index := #ri;
@@ -125,6 +131,7 @@ END_IF;
 (* 3. close every blow whose duration has elapsed *)
 #i := 0;
 WHILE #i < $PEND_CAP DO
+    BASE @slot[#i];
     IF @slot[#i].state = 2 THEN
         IF #NowUs - @slot[#i].on_us >= @slot[#i].duration_us THEN
             {CLOSE}
@@ -141,6 +148,7 @@ IF NOT #Tripped THEN
         #n := -1;
         #i := 0;
         WHILE #i < $PEND_CAP DO
+            BASE @slot[#i];
             IF @slot[#i].state = 0 THEN
                 #n := #i;
                 EXIT;
@@ -152,7 +160,9 @@ IF NOT #Tripped THEN
             #status := #status OR $S_PENDING_FULL;
             EXIT;
         END_IF;
+        BASE @slot[#n];
         #j := UDINT_TO_DINT(#ri MOD $RING_CAP);
+        BASE @ring[#j];
         #seq := @ring[#j].seq;
         #lane := @ring[#j].lane;
         #pulse := @ring[#j].fire_pulse;
@@ -184,6 +194,7 @@ END_IF;
 (* 5. open every due entry (d = fire pulse - encoder, signed 32-bit); skip it when late *)
 #i := 0;
 WHILE #i < $PEND_CAP DO
+    BASE @slot[#i];
     IF @slot[#i].state = 1 THEN
         #d := UDINT_TO_DINT(DINT_TO_UDINT(@slot[#i].fire_pulse) - DINT_TO_UDINT(#Encoder));
         IF #d <= 0 THEN
@@ -211,6 +222,7 @@ END_WHILE;
 #j := 0;
 #i := 0;
 WHILE #i < $PEND_CAP DO
+    BASE @slot[#i];
     IF @slot[#i].state <> 0 THEN
         #n := #n + 1;
     END_IF;

@@ -48,6 +48,7 @@ def constants(layout: Layout) -> dict[str, str]:
 _ASSIGN = re.compile(r"^(\s*)(@\w+(?:\[[^\]]+\])?(?:\.\w+)?)\s*:=\s*(.*);$")
 _REF = re.compile(r"@(\w+)(?:\[([^\]]+)\])?(?:\.(\w+))?")
 _CALL = re.compile(r"^(\s*)CALL Log\((.*)\);$")
+_BASE = re.compile(r"^(\s*)BASE @(\w+)\[#(\w+)\];$")
 
 
 class _Lang:
@@ -61,6 +62,11 @@ class _Lang:
     def translate(self, text: str) -> str:
         out = []
         for line in text.splitlines():
+            if b := _BASE.match(line):
+                base = self.base(b.group(1), b.group(2), b.group(3))
+                if base is not None:
+                    out.append(base)
+                continue
             m = _CALL.match(line)
             if m:
                 line = self.call(m.group(1), self.expr(m.group(2)))
@@ -76,6 +82,10 @@ class _Lang:
 
     def locals(self, text: str) -> str:
         return text
+
+    def base(self, indent: str, array: str, index: str) -> str | None:
+        """The statement that keeps the first register of @array[#index] (None: not needed)."""
+        return None
 
     def read(self, m: re.Match[str]) -> str:
         raise NotImplementedError
@@ -107,6 +117,8 @@ class _SCL(_Lang):
 
 
 # ST names of the arrays and of their element fields (README "Named offsets in the ST").
+# locals holding an element's first register: slot_i = FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE
+ST_BASE = {"ring": "entry_", "log": "rec_", "slot": "slot_"}
 ST_ARRAY = {"ring": ("FS_PLAN_RING", "FS_ENTRY_"), "log": ("FS_FIRE_LOG", "FS_REC_"),
             "slot": ("FS_PENDING_TABLE", "FS_SLOT_"), "valves": ("FS_VALVES", "")}
 
@@ -127,6 +139,10 @@ class _ST(_Lang):
     def locals(self, text: str) -> str:
         return re.sub(r"(?<![0-9])#(?=[A-Za-z_])", "", text)
 
+    def base(self, indent: str, array: str, index: str) -> str | None:
+        name = ST_ARRAY[array][0]
+        return self.locals(f"{indent}#{ST_BASE[array]}{index} := {name} + #{index} * {name}_STRIDE;")
+
     def word(self, m: re.Match[str] | None) -> tuple[str, str]:
         """(register expression in named offsets, S7 type) of a reference."""
         assert m is not None
@@ -135,7 +151,8 @@ class _ST(_Lang):
             return f"FS_{name.upper()}", self.layout.field(name).type
         array, struct = self.arrays[name]
         base, prefix = ST_ARRAY[name]
-        w = f"{base} + {index} * {base}_STRIDE"
+        local = re.fullmatch(r"#(\w+)", index)
+        w = f"#{ST_BASE[name]}{local.group(1)}" if local and name in ST_BASE else f"{base} + {index} * {base}_STRIDE"
         if struct is None:
             assert isinstance(array.element, str)
             return w, array.element
@@ -269,7 +286,8 @@ def _fb(layout: Layout, params: FBParams, consts: dict[str, str], lang: _Lang, s
     head = f'FUNCTION_BLOCK "{FB}"\n{{ S7_Optimized_Access := \'TRUE\' }}\nVERSION : 0.1\n' if scl \
         else f"FUNCTION_BLOCK {FB}\n"
     sec = "   " if scl else ""
-    temps = list(T.FB_TEMPS) + ([] if scl else [("dw", "DWORD"), ("ok", "BOOL")])
+    temps = list(T.FB_TEMPS) + ([] if scl else [("dw", "DWORD"), ("ok", "BOOL"), ("slot_i", "DINT"),
+                                                 ("slot_n", "DINT"), ("entry_j", "DINT")])
     parts = [head, f"{sec}VAR_INPUT\n{_decl(inputs, ind, not scl)}\n{sec}END_VAR\n"]
     if not scl:
         parts.append(f"VAR_IN_OUT\n{ind}Regs : {ST_REGS}; (* the data block as registers *)\nEND_VAR\n")
@@ -302,7 +320,7 @@ def st(layout: Layout, params: FBParams) -> str:
                "FS_DW := SHL(WORD_TO_DWORD(Hi), 16) OR WORD_TO_DWORD(Lo);\nEND_FUNCTION\n\n")
     body = lang.translate(Template(T.LOG_BODY).substitute(consts))
     out.append(f"FUNCTION {LOG} : BOOL\nVAR_INPUT\n{_decl(T.LOG_INPUTS, st=True)}\nEND_VAR\n{regs}"
-               f"VAR\n    k : DINT;\n    dw : DWORD;\nEND_VAR\n"
+               f"VAR\n    k : DINT;\n    rec_k : DINT;\n    dw : DWORD;\nEND_VAR\n"
                f"{_st_constants(_used(body, st_constants(layout)))}{body}{LOG} := TRUE;\nEND_FUNCTION\n\n")
     out.append(_fb(layout, params, consts, lang, scl=False))
     return "".join(out)

@@ -41,6 +41,7 @@ VAR_IN_OUT
 END_VAR
 VAR
     k : DINT;
+    rec_k : DINT;
     dw : DWORD;
 END_VAR
 VAR CONSTANT (* register offsets of the layout's fields *)
@@ -57,14 +58,15 @@ VAR CONSTANT (* register offsets of the layout's fields *)
     FS_REC_DURATION_US : DINT := 12; (* UDINT: actual open time (us), 0 when not fired *)
 END_VAR
 k := UDINT_TO_DINT(DWORD_TO_UDINT(FS_DW(Regs[FS_FIRE_INDEX], Regs[FS_FIRE_INDEX + 1])) MOD 256);
-dw := UDINT_TO_DWORD(Seq); Regs[FS_FIRE_LOG + k * FS_FIRE_LOG_STRIDE + FS_REC_SEQ] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_FIRE_LOG + k * FS_FIRE_LOG_STRIDE + FS_REC_SEQ + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
-Regs[FS_FIRE_LOG + k * FS_FIRE_LOG_STRIDE + FS_REC_LANE] := UINT_TO_WORD(Lane);
-Regs[FS_FIRE_LOG + k * FS_FIRE_LOG_STRIDE + FS_REC_FLAGS] := Flags;
-dw := Mask; Regs[FS_FIRE_LOG + k * FS_FIRE_LOG_STRIDE + FS_REC_PORT_MASK] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_FIRE_LOG + k * FS_FIRE_LOG_STRIDE + FS_REC_PORT_MASK + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
-dw := DINT_TO_DWORD(FirePulse); Regs[FS_FIRE_LOG + k * FS_FIRE_LOG_STRIDE + FS_REC_FIRE_PULSE] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_FIRE_LOG + k * FS_FIRE_LOG_STRIDE + FS_REC_FIRE_PULSE + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
-dw := DINT_TO_DWORD(OnPulse); Regs[FS_FIRE_LOG + k * FS_FIRE_LOG_STRIDE + FS_REC_ON_PULSE] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_FIRE_LOG + k * FS_FIRE_LOG_STRIDE + FS_REC_ON_PULSE + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
-dw := DINT_TO_DWORD(OffPulse); Regs[FS_FIRE_LOG + k * FS_FIRE_LOG_STRIDE + FS_REC_OFF_PULSE] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_FIRE_LOG + k * FS_FIRE_LOG_STRIDE + FS_REC_OFF_PULSE + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
-dw := UDINT_TO_DWORD(DurUs); Regs[FS_FIRE_LOG + k * FS_FIRE_LOG_STRIDE + FS_REC_DURATION_US] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_FIRE_LOG + k * FS_FIRE_LOG_STRIDE + FS_REC_DURATION_US + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
+rec_k := FS_FIRE_LOG + k * FS_FIRE_LOG_STRIDE;
+dw := UDINT_TO_DWORD(Seq); Regs[rec_k + FS_REC_SEQ] := DWORD_TO_WORD(SHR(dw, 16)); Regs[rec_k + FS_REC_SEQ + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
+Regs[rec_k + FS_REC_LANE] := UINT_TO_WORD(Lane);
+Regs[rec_k + FS_REC_FLAGS] := Flags;
+dw := Mask; Regs[rec_k + FS_REC_PORT_MASK] := DWORD_TO_WORD(SHR(dw, 16)); Regs[rec_k + FS_REC_PORT_MASK + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
+dw := DINT_TO_DWORD(FirePulse); Regs[rec_k + FS_REC_FIRE_PULSE] := DWORD_TO_WORD(SHR(dw, 16)); Regs[rec_k + FS_REC_FIRE_PULSE + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
+dw := DINT_TO_DWORD(OnPulse); Regs[rec_k + FS_REC_ON_PULSE] := DWORD_TO_WORD(SHR(dw, 16)); Regs[rec_k + FS_REC_ON_PULSE + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
+dw := DINT_TO_DWORD(OffPulse); Regs[rec_k + FS_REC_OFF_PULSE] := DWORD_TO_WORD(SHR(dw, 16)); Regs[rec_k + FS_REC_OFF_PULSE + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
+dw := UDINT_TO_DWORD(DurUs); Regs[rec_k + FS_REC_DURATION_US] := DWORD_TO_WORD(SHR(dw, 16)); Regs[rec_k + FS_REC_DURATION_US + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
 dw := UDINT_TO_DWORD(DWORD_TO_UDINT(FS_DW(Regs[FS_FIRE_INDEX], Regs[FS_FIRE_INDEX + 1])) + 1); Regs[FS_FIRE_INDEX] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_FIRE_INDEX + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
 FS_Log := TRUE;
 END_FUNCTION
@@ -111,6 +113,9 @@ VAR_TEMP
     bad : BOOL;
     dw : DWORD;
     ok : BOOL;
+    slot_i : DINT;
+    slot_n : DINT;
+    entry_j : DINT;
 END_VAR
 VAR CONSTANT (* register offsets of the layout's fields *)
     FS_MAGIC : DINT := 0; (* DWORD plc: identity: 16#46534F52 ('FSOR') *)
@@ -195,16 +200,17 @@ IF NOT Started THEN
     Started := TRUE;
     i := 0;
     WHILE i < 128 DO
-        IF WORD_TO_UINT(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_STATE]) = 2 THEN
-            t := NowUs - DWORD_TO_UDINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_ON_US], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_ON_US + 1]));
-            IF t > DWORD_TO_UDINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_DURATION_US], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_DURATION_US + 1])) THEN
-                t := DWORD_TO_UDINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_DURATION_US], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_DURATION_US + 1]));
+        slot_i := FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE;
+        IF WORD_TO_UINT(Regs[slot_i + FS_SLOT_STATE]) = 2 THEN
+            t := NowUs - DWORD_TO_UDINT(FS_DW(Regs[slot_i + FS_SLOT_ON_US], Regs[slot_i + FS_SLOT_ON_US + 1]));
+            IF t > DWORD_TO_UDINT(FS_DW(Regs[slot_i + FS_SLOT_DURATION_US], Regs[slot_i + FS_SLOT_DURATION_US + 1])) THEN
+                t := DWORD_TO_UDINT(FS_DW(Regs[slot_i + FS_SLOT_DURATION_US], Regs[slot_i + FS_SLOT_DURATION_US + 1]));
             END_IF;
-            ok := FS_Log(Seq := DWORD_TO_UDINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_SEQ], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_SEQ + 1])), Lane := WORD_TO_UINT(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_LANE]), Flags := Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FLAGS] OR 16#0020, Mask := FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_PORT_MASK], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_PORT_MASK + 1]), FirePulse := DWORD_TO_DINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FIRE_PULSE], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FIRE_PULSE + 1])), OnPulse := DWORD_TO_DINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_ON_PULSE], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_ON_PULSE + 1])), OffPulse := Encoder, DurUs := t, Regs := Regs);
-            Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_STATE] := UINT_TO_WORD(0);
-        ELSIF WORD_TO_UINT(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_STATE]) <> 0 THEN
-            ok := FS_Log(Seq := DWORD_TO_UDINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_SEQ], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_SEQ + 1])), Lane := WORD_TO_UINT(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_LANE]), Flags := Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FLAGS] OR 16#0030, Mask := FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_PORT_MASK], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_PORT_MASK + 1]), FirePulse := DWORD_TO_DINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FIRE_PULSE], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FIRE_PULSE + 1])), OnPulse := Encoder, OffPulse := Encoder, DurUs := 0, Regs := Regs);
-            Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_STATE] := UINT_TO_WORD(0);
+            ok := FS_Log(Seq := DWORD_TO_UDINT(FS_DW(Regs[slot_i + FS_SLOT_SEQ], Regs[slot_i + FS_SLOT_SEQ + 1])), Lane := WORD_TO_UINT(Regs[slot_i + FS_SLOT_LANE]), Flags := Regs[slot_i + FS_SLOT_FLAGS] OR 16#0020, Mask := FS_DW(Regs[slot_i + FS_SLOT_PORT_MASK], Regs[slot_i + FS_SLOT_PORT_MASK + 1]), FirePulse := DWORD_TO_DINT(FS_DW(Regs[slot_i + FS_SLOT_FIRE_PULSE], Regs[slot_i + FS_SLOT_FIRE_PULSE + 1])), OnPulse := DWORD_TO_DINT(FS_DW(Regs[slot_i + FS_SLOT_ON_PULSE], Regs[slot_i + FS_SLOT_ON_PULSE + 1])), OffPulse := Encoder, DurUs := t, Regs := Regs);
+            Regs[slot_i + FS_SLOT_STATE] := UINT_TO_WORD(0);
+        ELSIF WORD_TO_UINT(Regs[slot_i + FS_SLOT_STATE]) <> 0 THEN
+            ok := FS_Log(Seq := DWORD_TO_UDINT(FS_DW(Regs[slot_i + FS_SLOT_SEQ], Regs[slot_i + FS_SLOT_SEQ + 1])), Lane := WORD_TO_UINT(Regs[slot_i + FS_SLOT_LANE]), Flags := Regs[slot_i + FS_SLOT_FLAGS] OR 16#0030, Mask := FS_DW(Regs[slot_i + FS_SLOT_PORT_MASK], Regs[slot_i + FS_SLOT_PORT_MASK + 1]), FirePulse := DWORD_TO_DINT(FS_DW(Regs[slot_i + FS_SLOT_FIRE_PULSE], Regs[slot_i + FS_SLOT_FIRE_PULSE + 1])), OnPulse := Encoder, OffPulse := Encoder, DurUs := 0, Regs := Regs);
+            Regs[slot_i + FS_SLOT_STATE] := UINT_TO_WORD(0);
         END_IF;
         i := i + 1;
     END_WHILE;
@@ -241,19 +247,21 @@ ELSIF NOT Tripped AND NowUs - HbUs >= WatchdogUs THEN
     dw := UDINT_TO_DWORD(DWORD_TO_UDINT(FS_DW(Regs[FS_WATCHDOG_TRIPS], Regs[FS_WATCHDOG_TRIPS + 1])) + 1); Regs[FS_WATCHDOG_TRIPS] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_WATCHDOG_TRIPS + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
     i := 0;
     WHILE i < 128 DO
-        IF WORD_TO_UINT(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_STATE]) = 2 THEN
-            ok := FS_Log(Seq := DWORD_TO_UDINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_SEQ], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_SEQ + 1])), Lane := WORD_TO_UINT(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_LANE]), Flags := Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FLAGS] OR 16#0004, Mask := FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_PORT_MASK], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_PORT_MASK + 1]), FirePulse := DWORD_TO_DINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FIRE_PULSE], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FIRE_PULSE + 1])), OnPulse := DWORD_TO_DINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_ON_PULSE], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_ON_PULSE + 1])), OffPulse := Encoder, DurUs := NowUs - DWORD_TO_UDINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_ON_US], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_ON_US + 1])), Regs := Regs);
-            Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_STATE] := UINT_TO_WORD(0);
-        ELSIF WORD_TO_UINT(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_STATE]) = 1 THEN
-            ok := FS_Log(Seq := DWORD_TO_UDINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_SEQ], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_SEQ + 1])), Lane := WORD_TO_UINT(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_LANE]), Flags := Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FLAGS] OR 16#0014, Mask := FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_PORT_MASK], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_PORT_MASK + 1]), FirePulse := DWORD_TO_DINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FIRE_PULSE], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FIRE_PULSE + 1])), OnPulse := Encoder, OffPulse := Encoder, DurUs := 0, Regs := Regs);
-            Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_STATE] := UINT_TO_WORD(0);
+        slot_i := FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE;
+        IF WORD_TO_UINT(Regs[slot_i + FS_SLOT_STATE]) = 2 THEN
+            ok := FS_Log(Seq := DWORD_TO_UDINT(FS_DW(Regs[slot_i + FS_SLOT_SEQ], Regs[slot_i + FS_SLOT_SEQ + 1])), Lane := WORD_TO_UINT(Regs[slot_i + FS_SLOT_LANE]), Flags := Regs[slot_i + FS_SLOT_FLAGS] OR 16#0004, Mask := FS_DW(Regs[slot_i + FS_SLOT_PORT_MASK], Regs[slot_i + FS_SLOT_PORT_MASK + 1]), FirePulse := DWORD_TO_DINT(FS_DW(Regs[slot_i + FS_SLOT_FIRE_PULSE], Regs[slot_i + FS_SLOT_FIRE_PULSE + 1])), OnPulse := DWORD_TO_DINT(FS_DW(Regs[slot_i + FS_SLOT_ON_PULSE], Regs[slot_i + FS_SLOT_ON_PULSE + 1])), OffPulse := Encoder, DurUs := NowUs - DWORD_TO_UDINT(FS_DW(Regs[slot_i + FS_SLOT_ON_US], Regs[slot_i + FS_SLOT_ON_US + 1])), Regs := Regs);
+            Regs[slot_i + FS_SLOT_STATE] := UINT_TO_WORD(0);
+        ELSIF WORD_TO_UINT(Regs[slot_i + FS_SLOT_STATE]) = 1 THEN
+            ok := FS_Log(Seq := DWORD_TO_UDINT(FS_DW(Regs[slot_i + FS_SLOT_SEQ], Regs[slot_i + FS_SLOT_SEQ + 1])), Lane := WORD_TO_UINT(Regs[slot_i + FS_SLOT_LANE]), Flags := Regs[slot_i + FS_SLOT_FLAGS] OR 16#0014, Mask := FS_DW(Regs[slot_i + FS_SLOT_PORT_MASK], Regs[slot_i + FS_SLOT_PORT_MASK + 1]), FirePulse := DWORD_TO_DINT(FS_DW(Regs[slot_i + FS_SLOT_FIRE_PULSE], Regs[slot_i + FS_SLOT_FIRE_PULSE + 1])), OnPulse := Encoder, OffPulse := Encoder, DurUs := 0, Regs := Regs);
+            Regs[slot_i + FS_SLOT_STATE] := UINT_TO_WORD(0);
         END_IF;
         i := i + 1;
     END_WHILE;
     ri := DWORD_TO_UDINT(FS_DW(Regs[FS_READ_INDEX], Regs[FS_READ_INDEX + 1]));
     WHILE ri <> Accepted DO
         j := UDINT_TO_DINT(ri MOD 128);
-        ok := FS_Log(Seq := ri, Lane := WORD_TO_UINT(Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_LANE]), Flags := 16#0014, Mask := FS_DW(Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_PORT_MASK], Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_PORT_MASK + 1]), FirePulse := DWORD_TO_DINT(FS_DW(Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_FIRE_PULSE], Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_FIRE_PULSE + 1])), OnPulse := Encoder, OffPulse := Encoder, DurUs := 0, Regs := Regs);
+        entry_j := FS_PLAN_RING + j * FS_PLAN_RING_STRIDE;
+        ok := FS_Log(Seq := ri, Lane := WORD_TO_UINT(Regs[entry_j + FS_ENTRY_LANE]), Flags := 16#0014, Mask := FS_DW(Regs[entry_j + FS_ENTRY_PORT_MASK], Regs[entry_j + FS_ENTRY_PORT_MASK + 1]), FirePulse := DWORD_TO_DINT(FS_DW(Regs[entry_j + FS_ENTRY_FIRE_PULSE], Regs[entry_j + FS_ENTRY_FIRE_PULSE + 1])), OnPulse := Encoder, OffPulse := Encoder, DurUs := 0, Regs := Regs);
         ri := ri + 1;
         dw := UDINT_TO_DWORD(ri); Regs[FS_READ_INDEX] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_READ_INDEX + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
     END_WHILE;
@@ -261,10 +269,11 @@ END_IF;
 (* 3. close every blow whose duration has elapsed *)
 i := 0;
 WHILE i < 128 DO
-    IF WORD_TO_UINT(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_STATE]) = 2 THEN
-        IF NowUs - DWORD_TO_UDINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_ON_US], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_ON_US + 1])) >= DWORD_TO_UDINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_DURATION_US], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_DURATION_US + 1])) THEN
-            ok := FS_Log(Seq := DWORD_TO_UDINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_SEQ], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_SEQ + 1])), Lane := WORD_TO_UINT(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_LANE]), Flags := Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FLAGS], Mask := FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_PORT_MASK], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_PORT_MASK + 1]), FirePulse := DWORD_TO_DINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FIRE_PULSE], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FIRE_PULSE + 1])), OnPulse := DWORD_TO_DINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_ON_PULSE], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_ON_PULSE + 1])), OffPulse := Encoder, DurUs := NowUs - DWORD_TO_UDINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_ON_US], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_ON_US + 1])), Regs := Regs);
-            Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_STATE] := UINT_TO_WORD(0);
+    slot_i := FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE;
+    IF WORD_TO_UINT(Regs[slot_i + FS_SLOT_STATE]) = 2 THEN
+        IF NowUs - DWORD_TO_UDINT(FS_DW(Regs[slot_i + FS_SLOT_ON_US], Regs[slot_i + FS_SLOT_ON_US + 1])) >= DWORD_TO_UDINT(FS_DW(Regs[slot_i + FS_SLOT_DURATION_US], Regs[slot_i + FS_SLOT_DURATION_US + 1])) THEN
+            ok := FS_Log(Seq := DWORD_TO_UDINT(FS_DW(Regs[slot_i + FS_SLOT_SEQ], Regs[slot_i + FS_SLOT_SEQ + 1])), Lane := WORD_TO_UINT(Regs[slot_i + FS_SLOT_LANE]), Flags := Regs[slot_i + FS_SLOT_FLAGS], Mask := FS_DW(Regs[slot_i + FS_SLOT_PORT_MASK], Regs[slot_i + FS_SLOT_PORT_MASK + 1]), FirePulse := DWORD_TO_DINT(FS_DW(Regs[slot_i + FS_SLOT_FIRE_PULSE], Regs[slot_i + FS_SLOT_FIRE_PULSE + 1])), OnPulse := DWORD_TO_DINT(FS_DW(Regs[slot_i + FS_SLOT_ON_PULSE], Regs[slot_i + FS_SLOT_ON_PULSE + 1])), OffPulse := Encoder, DurUs := NowUs - DWORD_TO_UDINT(FS_DW(Regs[slot_i + FS_SLOT_ON_US], Regs[slot_i + FS_SLOT_ON_US + 1])), Regs := Regs);
+            Regs[slot_i + FS_SLOT_STATE] := UINT_TO_WORD(0);
         END_IF;
     END_IF;
     i := i + 1;
@@ -277,7 +286,8 @@ IF NOT Tripped THEN
         n := -1;
         i := 0;
         WHILE i < 128 DO
-            IF WORD_TO_UINT(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_STATE]) = 0 THEN
+            slot_i := FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE;
+            IF WORD_TO_UINT(Regs[slot_i + FS_SLOT_STATE]) = 0 THEN
                 n := i;
                 EXIT;
             END_IF;
@@ -288,12 +298,14 @@ IF NOT Tripped THEN
             status := status OR 16#0004;
             EXIT;
         END_IF;
+        slot_n := FS_PENDING_TABLE + n * FS_PENDING_TABLE_STRIDE;
         j := UDINT_TO_DINT(ri MOD 128);
-        seq := DWORD_TO_UDINT(FS_DW(Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_SEQ], Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_SEQ + 1]));
-        lane := WORD_TO_UINT(Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_LANE]);
-        pulse := DWORD_TO_DINT(FS_DW(Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_FIRE_PULSE], Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_FIRE_PULSE + 1]));
-        mask := FS_DW(Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_PORT_MASK], Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_PORT_MASK + 1]);
-        dur := DWORD_TO_UDINT(FS_DW(Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_DURATION_US], Regs[FS_PLAN_RING + j * FS_PLAN_RING_STRIDE + FS_ENTRY_DURATION_US + 1]));
+        entry_j := FS_PLAN_RING + j * FS_PLAN_RING_STRIDE;
+        seq := DWORD_TO_UDINT(FS_DW(Regs[entry_j + FS_ENTRY_SEQ], Regs[entry_j + FS_ENTRY_SEQ + 1]));
+        lane := WORD_TO_UINT(Regs[entry_j + FS_ENTRY_LANE]);
+        pulse := DWORD_TO_DINT(FS_DW(Regs[entry_j + FS_ENTRY_FIRE_PULSE], Regs[entry_j + FS_ENTRY_FIRE_PULSE + 1]));
+        mask := FS_DW(Regs[entry_j + FS_ENTRY_PORT_MASK], Regs[entry_j + FS_ENTRY_PORT_MASK + 1]);
+        dur := DWORD_TO_UDINT(FS_DW(Regs[entry_j + FS_ENTRY_DURATION_US], Regs[entry_j + FS_ENTRY_DURATION_US + 1]));
         bad := seq <> ri OR lane >= 4 OR mask = 16#0 OR dur = 0;
         ri := ri + 1;
         waiting := waiting - 1;
@@ -302,36 +314,37 @@ IF NOT Tripped THEN
             dw := UDINT_TO_DWORD(DWORD_TO_UDINT(FS_DW(Regs[FS_REJECTED], Regs[FS_REJECTED + 1])) + 1); Regs[FS_REJECTED] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_REJECTED + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
             ok := FS_Log(Seq := ri - 1, Lane := lane, Flags := 16#0018, Mask := mask, FirePulse := pulse, OnPulse := Encoder, OffPulse := Encoder, DurUs := 0, Regs := Regs);
         ELSE
-            Regs[FS_PENDING_TABLE + n * FS_PENDING_TABLE_STRIDE + FS_SLOT_FLAGS] := 16#0;
+            Regs[slot_n + FS_SLOT_FLAGS] := 16#0;
             IF dur > MaxDurationUs THEN
                 dur := MaxDurationUs;
-                Regs[FS_PENDING_TABLE + n * FS_PENDING_TABLE_STRIDE + FS_SLOT_FLAGS] := 16#0002;
+                Regs[slot_n + FS_SLOT_FLAGS] := 16#0002;
                 dw := UDINT_TO_DWORD(DWORD_TO_UDINT(FS_DW(Regs[FS_CLAMPED], Regs[FS_CLAMPED + 1])) + 1); Regs[FS_CLAMPED] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_CLAMPED + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
             END_IF;
-            Regs[FS_PENDING_TABLE + n * FS_PENDING_TABLE_STRIDE + FS_SLOT_STATE] := UINT_TO_WORD(1);
-            dw := UDINT_TO_DWORD(seq); Regs[FS_PENDING_TABLE + n * FS_PENDING_TABLE_STRIDE + FS_SLOT_SEQ] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_PENDING_TABLE + n * FS_PENDING_TABLE_STRIDE + FS_SLOT_SEQ + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
-            Regs[FS_PENDING_TABLE + n * FS_PENDING_TABLE_STRIDE + FS_SLOT_LANE] := UINT_TO_WORD(lane);
-            dw := DINT_TO_DWORD(pulse); Regs[FS_PENDING_TABLE + n * FS_PENDING_TABLE_STRIDE + FS_SLOT_FIRE_PULSE] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_PENDING_TABLE + n * FS_PENDING_TABLE_STRIDE + FS_SLOT_FIRE_PULSE + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
-            dw := mask; Regs[FS_PENDING_TABLE + n * FS_PENDING_TABLE_STRIDE + FS_SLOT_PORT_MASK] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_PENDING_TABLE + n * FS_PENDING_TABLE_STRIDE + FS_SLOT_PORT_MASK + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
-            dw := UDINT_TO_DWORD(dur); Regs[FS_PENDING_TABLE + n * FS_PENDING_TABLE_STRIDE + FS_SLOT_DURATION_US] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_PENDING_TABLE + n * FS_PENDING_TABLE_STRIDE + FS_SLOT_DURATION_US + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
+            Regs[slot_n + FS_SLOT_STATE] := UINT_TO_WORD(1);
+            dw := UDINT_TO_DWORD(seq); Regs[slot_n + FS_SLOT_SEQ] := DWORD_TO_WORD(SHR(dw, 16)); Regs[slot_n + FS_SLOT_SEQ + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
+            Regs[slot_n + FS_SLOT_LANE] := UINT_TO_WORD(lane);
+            dw := DINT_TO_DWORD(pulse); Regs[slot_n + FS_SLOT_FIRE_PULSE] := DWORD_TO_WORD(SHR(dw, 16)); Regs[slot_n + FS_SLOT_FIRE_PULSE + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
+            dw := mask; Regs[slot_n + FS_SLOT_PORT_MASK] := DWORD_TO_WORD(SHR(dw, 16)); Regs[slot_n + FS_SLOT_PORT_MASK + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
+            dw := UDINT_TO_DWORD(dur); Regs[slot_n + FS_SLOT_DURATION_US] := DWORD_TO_WORD(SHR(dw, 16)); Regs[slot_n + FS_SLOT_DURATION_US + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
         END_IF;
     END_WHILE;
 END_IF;
 (* 5. open every due entry (d = fire pulse - encoder, signed 32-bit); skip it when late *)
 i := 0;
 WHILE i < 128 DO
-    IF WORD_TO_UINT(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_STATE]) = 1 THEN
-        d := UDINT_TO_DINT(DINT_TO_UDINT(DWORD_TO_DINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FIRE_PULSE], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FIRE_PULSE + 1]))) - DINT_TO_UDINT(Encoder));
+    slot_i := FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE;
+    IF WORD_TO_UINT(Regs[slot_i + FS_SLOT_STATE]) = 1 THEN
+        d := UDINT_TO_DINT(DINT_TO_UDINT(DWORD_TO_DINT(FS_DW(Regs[slot_i + FS_SLOT_FIRE_PULSE], Regs[slot_i + FS_SLOT_FIRE_PULSE + 1]))) - DINT_TO_UDINT(Encoder));
         IF d <= 0 THEN
             IF d < -LateTolPulses THEN
                 dw := UDINT_TO_DWORD(DWORD_TO_UDINT(FS_DW(Regs[FS_LATE], Regs[FS_LATE + 1])) + 1); Regs[FS_LATE] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_LATE + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
-                ok := FS_Log(Seq := DWORD_TO_UDINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_SEQ], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_SEQ + 1])), Lane := WORD_TO_UINT(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_LANE]), Flags := Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FLAGS] OR 16#0011, Mask := FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_PORT_MASK], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_PORT_MASK + 1]), FirePulse := DWORD_TO_DINT(FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FIRE_PULSE], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_FIRE_PULSE + 1])), OnPulse := Encoder, OffPulse := Encoder, DurUs := 0, Regs := Regs);
-                Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_STATE] := UINT_TO_WORD(0);
+                ok := FS_Log(Seq := DWORD_TO_UDINT(FS_DW(Regs[slot_i + FS_SLOT_SEQ], Regs[slot_i + FS_SLOT_SEQ + 1])), Lane := WORD_TO_UINT(Regs[slot_i + FS_SLOT_LANE]), Flags := Regs[slot_i + FS_SLOT_FLAGS] OR 16#0011, Mask := FS_DW(Regs[slot_i + FS_SLOT_PORT_MASK], Regs[slot_i + FS_SLOT_PORT_MASK + 1]), FirePulse := DWORD_TO_DINT(FS_DW(Regs[slot_i + FS_SLOT_FIRE_PULSE], Regs[slot_i + FS_SLOT_FIRE_PULSE + 1])), OnPulse := Encoder, OffPulse := Encoder, DurUs := 0, Regs := Regs);
+                Regs[slot_i + FS_SLOT_STATE] := UINT_TO_WORD(0);
             ELSE
                 dw := UDINT_TO_DWORD(DWORD_TO_UDINT(FS_DW(Regs[FS_EXECUTED], Regs[FS_EXECUTED + 1])) + 1); Regs[FS_EXECUTED] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_EXECUTED + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
-                Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_STATE] := UINT_TO_WORD(2);
-                dw := DINT_TO_DWORD(Encoder); Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_ON_PULSE] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_ON_PULSE + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
-                dw := UDINT_TO_DWORD(NowUs); Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_ON_US] := DWORD_TO_WORD(SHR(dw, 16)); Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_ON_US + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
+                Regs[slot_i + FS_SLOT_STATE] := UINT_TO_WORD(2);
+                dw := DINT_TO_DWORD(Encoder); Regs[slot_i + FS_SLOT_ON_PULSE] := DWORD_TO_WORD(SHR(dw, 16)); Regs[slot_i + FS_SLOT_ON_PULSE + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
+                dw := UDINT_TO_DWORD(NowUs); Regs[slot_i + FS_SLOT_ON_US] := DWORD_TO_WORD(SHR(dw, 16)); Regs[slot_i + FS_SLOT_ON_US + 1] := DWORD_TO_WORD(dw AND 16#FFFF);
             END_IF;
         END_IF;
     END_IF;
@@ -347,13 +360,14 @@ n := 0;
 j := 0;
 i := 0;
 WHILE i < 128 DO
-    IF WORD_TO_UINT(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_STATE]) <> 0 THEN
+    slot_i := FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE;
+    IF WORD_TO_UINT(Regs[slot_i + FS_SLOT_STATE]) <> 0 THEN
         n := n + 1;
     END_IF;
-    IF WORD_TO_UINT(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_STATE]) = 2 THEN
+    IF WORD_TO_UINT(Regs[slot_i + FS_SLOT_STATE]) = 2 THEN
         j := j + 1;
-        k := UINT_TO_DINT(WORD_TO_UINT(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_LANE]));
-        Valves[k] := Valves[k] OR FS_DW(Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_PORT_MASK], Regs[FS_PENDING_TABLE + i * FS_PENDING_TABLE_STRIDE + FS_SLOT_PORT_MASK + 1]);
+        k := UINT_TO_DINT(WORD_TO_UINT(Regs[slot_i + FS_SLOT_LANE]));
+        Valves[k] := Valves[k] OR FS_DW(Regs[slot_i + FS_SLOT_PORT_MASK], Regs[slot_i + FS_SLOT_PORT_MASK + 1]);
     END_IF;
     i := i + 1;
 END_WHILE;
