@@ -18,7 +18,8 @@ CFG = load_config()
 LAYOUT = Layout.from_config(CFG)
 REQUIRED_HEADER = {"write_index": HOST, "read_index": PLC, "host_heartbeat": HOST, "plc_heartbeat": PLC,
                    "encoder": PLC, "fire_index": PLC, "executed": PLC, "late": PLC, "overflow": PLC,
-                   "clamped": PLC, "watchdog_trips": PLC, "magic": PLC, "layout_version": PLC, "layout_hash": PLC}
+                   "clamped": PLC, "watchdog_trips": PLC, "magic": PLC, "layout_version": PLC, "layout_hash": PLC,
+                   "boot_epoch": PLC, "stale_writes": PLC}
 
 
 def layout_json() -> dict:
@@ -45,7 +46,12 @@ def test_layout_json_names_types_owners_and_identity():
     log = doc["fire_log"]
     assert {"seq", "lane", "port_mask", "on_pulse", "off_pulse", "flags"} <= {f["name"] for f in log["fields"]}
     assert log["index"] == "fire_index" and log["owner"] == PLC
-    assert log["flags"]["late"]["bit"] and log["flags"]["watchdog"]["bit"]
+    assert log["flags"]["late"]["bit"] and log["flags"]["watchdog"]["bit"] and log["flags"]["restart"]["bit"]
+    assert fields["boot_epoch"]["type"] == fields["stale_writes"]["type"] == "UDINT" and doc["version"] == 2
+    pend = doc["pending_table"]  # the FB's pending table, after the fire log, PLC-owned
+    assert pend["capacity"] == CFG.plc.pending_capacity and pend["owner"] == PLC
+    assert pend["offset"] >= log["offset"] + log["size"] and pend["offset"] + pend["size"] == doc["size"]
+    assert {"state", "seq", "fire_pulse", "port_mask", "duration_us", "on_us"} <= {f["name"] for f in pend["fields"]}
 
 
 def test_every_byte_has_one_owner_and_fields_follow_s7_standard_offsets():
@@ -94,6 +100,7 @@ def test_the_table_form_lists_every_field():
     assert proc.returncode == 0
     for f in LAYOUT.header:
         assert f" {f.name}" in proc.stdout
+    assert "pending_table[0.." in proc.stdout
 
 
 entries = st.builds(PlanEntry, st.integers(0, 2 ** 32 - 1), st.integers(0, 65535),
