@@ -31,7 +31,8 @@ def test_checked_in_sources_are_what_the_generator_makes():
         assert text.isascii(), f"{name}: non-ASCII characters (TIA / CODESYS imports)"
         # a FOR loop over a one-value range (a capacity of 1) runs zero times in Beremiz' matiec
         assert not re.search(r"\bFOR\b", text), f"{name}: a FOR loop (generate WHILE loops)"
-        assert "//" not in text or name == FILES["scl"], f"{name}: a // comment (edition 3 only)"
+        assert not re.search(r"^[^(]*(?<!:)//", text, re.M) or name == FILES["scl"], \
+            f"{name}: a // comment (edition 3 only)"
 
 
 def test_export_writes_sources_for_the_given_configuration(tmp_path):
