@@ -4,6 +4,7 @@ how to build them once per session. Their folder is `shared/tools` in an ancesto
 from __future__ import annotations
 
 import os
+import select
 import subprocess
 from pathlib import Path
 
@@ -53,7 +54,8 @@ def openplc_runtime(program: Path, port: int, log: Path) -> subprocess.Popen:
     tool("matiec")
     err = log.open("w")
     proc = subprocess.Popen([str(run), str(program), str(port)], stdout=subprocess.PIPE, stderr=err, text=True)
-    line = proc.stdout.readline()  # run.sh prints one line: ready or FAIL (build: up to minutes)
+    ready, _, _ = select.select([proc.stdout], [], [], 900)  # a first build takes minutes
+    line = proc.stdout.readline() if ready else "openplc: no answer within 900 s"
     if not line.startswith("openplc: modbus on"):
         stop(proc)
         raise AssertionError(f"OpenPLC did not start: {line.strip()} {log.read_text()[-3000:]}")
