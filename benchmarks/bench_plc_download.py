@@ -115,13 +115,16 @@ def run(listen: str, seconds: float, batch: int, samples: int) -> dict:
         # floor: the same writes, bare (entries are taken by the PLC meanwhile, as above)
         m, t0 = 0, time.perf_counter()
         while time.perf_counter() - t0 < seconds:
-            dl._wait_free() if dl._free() < batch else None
-            free = dl._free()
+            ri_off = LAYOUT.field("read_index").offset
+            while dl.free() < batch:  # the backpressure wait, bare: re-read read_index
+                dl.core.read_index = CODEC.get(t.read(ri_off, 4), "read_index", ri_off)
+                time.sleep(0.0005)
+            free = dl.free()
             k = min(batch, free)
             entries = [PlanEntry((dl.write_index + i) & 0xFFFFFFFF, i % LAYOUT.lanes, enc, 1, 1000) for i in range(k)]
             wi = (dl.write_index + k) & 0xFFFFFFFF
             bare_publish(t, entries, wi, dl.heartbeat)
-            dl.write_index = wi
+            dl.core.write_index = wi
             m += k
         floor_rate = m / (time.perf_counter() - t0)
         # the planner alone on the same batches, for the split

@@ -1,16 +1,15 @@
 """The host: frames of detections in (or NIR lines and depth frames through the real fuser), plans
-by the strategy, entries downloaded into the PLC's
-plan ring over the link, a heartbeat, all as SimPy processes.
+by the strategy, downloaded into the PLC's plan ring over the link, all as SimPy processes.
 
-The download follows the PLC contract (DESIGN §4): read `read_index` when the ring may be full
-(a full ring is backpressure: wait, and after `plc.ring_full_timeout_s` drop the plans), write the
-entries (in requests of at most `network.max_request_bytes`), then publish `write_index` (with a
-heartbeat, as `host.download` does) in a write of its own. One connection: requests wait for their acknowledgement, one at a time, and the
-heartbeat (`plc.heartbeat_s`) shares it.
+The download is the product's own handshake, `host.download_core.DownloadCore`, driven here in
+virtual time (µs) through the simulated link: one connection, one request at a time, each
+waiting for its answer; the core decides what to send (entries in requests of at most
+`network.max_request_bytes`, the publish, the heartbeat every `plc.heartbeat_s`, header reads
+while the ring is full). The rig's policy on a ring full for `plc.ring_full_timeout_s`: drop
+the plans still queued (the line goes on).
 """
 from __future__ import annotations
 
-import struct
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -26,12 +25,10 @@ from hil.vision import Detections
 if TYPE_CHECKING:
     from hil.depth_path import DepthPath
 from host.config import Config
-from plc_logic.codec import Codec, PlanEntry
+from host.download_core import DownloadCore, Event, Limits, Lost, Published, Read, Request, Resent, RingFull
+from plc_logic.codec import PlanEntry
+from plc_logic.function_block import FBParams
 from plc_logic.layout import Layout
-
-M32 = 0xFFFFFFFF
-_U32 = struct.Struct(">I")
-_PUBLISH = struct.Struct(">II")  # write_index, host_heartbeat (adjacent in the layout)
 
 
 @dataclass
@@ -88,45 +85,38 @@ class Host:
         self.frames = simpy.Store(env)
         self.conn = simpy.Resource(env, capacity=1)
         lay = layout if layout is not None else plc.layout
-        self.codec = Codec(lay)
-        self.capacity = lay.ring_capacity
-        self.stride = lay.ring.stride
-        self.ring_offset = lay.ring.offset
-        self.wi_offset = lay.field("write_index").offset
-        self.hb_offset = lay.field("host_heartbeat").offset
-        assert self.hb_offset == self.wi_offset + 4, "a publish writes write_index and host_heartbeat together"
-        self.max_request = max(self.stride, cfg.network.max_request_bytes // self.stride * self.stride)
+        self.max_request = max(lay.ring.stride, cfg.network.max_request_bytes // lay.ring.stride * lay.ring.stride)
         self.compute_us = round(cfg.host.compute_s * US)
         self.heartbeat_us = max(1, round(cfg.plc.heartbeat_s * US))
-        self.full_timeout_us = round(cfg.plc.ring_full_timeout_s * US)
         self.poll_us = max(1, round(cfg.plc.poll_s * US))
         self.stall = (round(cfg.host.stall_at_s * US), round(cfg.host.stall_s * US)) if cfg.host.stall_s > 0 else None
-        self.write_index = 0  # unwrapped
-        self.read_index = 0  # unwrapped, as last read
-        self.heartbeat = 0
+        self.core = DownloadCore(lay, Limits(
+            max_write=self.max_request, max_read=self.max_request, heartbeat=self.heartbeat_us,
+            full_timeout=round(cfg.plc.ring_full_timeout_s * US), full_poll=self.poll_us,
+            late_tolerance_pulses=FBParams.from_config(cfg).late_tolerance_pulses, name="PLC", unit="µs"))
         self.requests = 0
+        self._kick = env.event()  # new plans for the connection
+        self._progress = env.event()  # plans published or lost
         env.process(self.run())
         env.process(self.beat())
 
     # -- the link -----------------------------------------------------------------------------
-    def _write(self, offset: int, data: bytes):
-        """One write request: it reaches the PLC, the acknowledgement comes back."""
-        now = self.env.now
+    def _perform(self, req: Request):
+        """One request over the link: it reaches the PLC, the answer comes back."""
+        env = self.env
+        now = env.now
         arrive = self.link.one_way(now, "up")
-        self.plc.deliver(arrive, offset, data)
-        ack = self.link.one_way(arrive, "down")
+        answer = None
+        if isinstance(req, Read):
+            yield env.timeout(arrive - now)
+            answer = self.plc.read_bytes(req.offset, req.size)
+            back = self.link.one_way(env.now, "down")
+        else:
+            self.plc.deliver(arrive, req.offset, req.data)
+            back = self.link.one_way(arrive, "down")
         self.requests += 1
-        yield self.env.timeout(ack - now)
-
-    def _read_read_index(self):
-        now = self.env.now
-        arrive = self.link.one_way(now, "up")
-        yield self.env.timeout(arrive - now)
-        ri = self.plc.read("read_index")
-        back = self.link.one_way(self.env.now, "down")
-        self.requests += 1
-        yield self.env.timeout(back - self.env.now)
-        self.read_index += (ri - self.read_index) & M32
+        yield env.timeout(back - env.now)
+        return answer
 
     def _stalled(self):
         """The host hangs (scenario `host.stall_*`): nothing is sent meanwhile."""
@@ -137,13 +127,42 @@ class Host:
 
     # -- processes ----------------------------------------------------------------------------
     def beat(self):
+        """The connection: whatever the download core asks for, one request at a time."""
+        env, core = self.env, self.core
+        core.connected(env.now)
         while True:
-            yield self.env.timeout(self.heartbeat_us)
             yield from self._stalled()
-            with self.conn.request() as req:
-                yield req
-                self.heartbeat = (self.heartbeat + 1) & M32
-                yield from self._write(self.hb_offset, _U32.pack(self.heartbeat))
+            req = core.next_request(env.now)
+            self._events(core.take_events())
+            if req is None:
+                wake = core.wake_at(env.now)
+                if not self._kick.triggered:
+                    yield self._kick if wake is None else env.timeout(max(1, wake - env.now)) | self._kick
+                self._kick = env.event()
+                continue
+            answer = yield from self._perform(req)
+            core.receive(answer, env.now)
+            self._events(core.take_events())
+
+    def _events(self, events: list[Event]) -> None:
+        log, moved = self.log, False
+        for ev in events:
+            if isinstance(ev, Published):
+                i = ev.plan.ident
+                log.seq[i] = ev.plan.entry.seq
+                self.seq_piece[ev.plan.entry.seq] = i
+                log.published_us[i] = ev.at
+                moved = True
+            elif isinstance(ev, RingFull):  # the rig's policy: the plans are dropped, the line goes on
+                self.core.drop_queued("ring_full", ev.why)
+                self._events(self.core.take_events())
+            elif isinstance(ev, Lost):
+                log.dropped[ev.plan.ident] = True
+                moved = True
+            elif isinstance(ev, Resent):
+                self.seq_piece.pop(ev.old_seq, None)
+        if moved and not self._progress.triggered:
+            self._progress.succeed()
 
     def run(self):
         det, depth = self.det, self.depth
@@ -191,37 +210,14 @@ class Host:
                          max(1, round(float(log.blow_s[i]) * US)))
 
     def download(self, pieces: list[int]):
-        """Entries for `pieces` into the ring, then write_index (DESIGN §4)."""
-        env, log = self.env, self.log
-        with self.conn.request() as req:
-            yield req
-            n = len(pieces)
-            t0 = env.now
-            while self.write_index + n - self.read_index > self.capacity:
-                yield from self._read_read_index()
-                if self.write_index + n - self.read_index <= self.capacity:
-                    break
-                if env.now - t0 >= self.full_timeout_us:
-                    log.dropped[pieces] = True
-                    return
-                yield env.timeout(self.poll_us)
-            entries = []
-            for i in pieces:
-                seq = self.write_index & M32
-                self.write_index += 1
-                log.seq[i] = seq
-                self.seq_piece[seq] = i
-                entries.append(self._entry(i, seq))
-            data = self.codec.encode_entries(entries)
-            first = entries[0].seq
-            pos = 0
-            while pos < len(data):  # contiguous ring slots, split at the ring's end and per request
-                slot = (first + pos // self.stride) % self.capacity
-                room = (self.capacity - slot) * self.stride
-                size = min(len(data) - pos, room, self.max_request)
-                yield from self._write(self.ring_offset + slot * self.stride, data[pos:pos + size])
-                pos += size
-            # publish: write_index and a heartbeat in one write, as host.download does
-            self.heartbeat = (self.heartbeat + 1) & M32
-            yield from self._write(self.wi_offset, _PUBLISH.pack(self.write_index & M32, self.heartbeat))
-            log.published_us[pieces] = env.now
+        """Plans for `pieces` to the download core; returns once each is published or dropped."""
+        for i in pieces:
+            e = self._entry(i, 0)
+            self.core.submit(e.lane, e.fire_pulse, e.port_mask, e.duration_us, ident=i)
+        if not self._kick.triggered:
+            self._kick.succeed()
+        log = self.log
+        while any(log.published_us[i] < 0 and not log.dropped[i] for i in pieces):
+            if self._progress.triggered:
+                self._progress = self.env.event()
+            yield self._progress

@@ -3,8 +3,8 @@
 
 Fast mode calls the FB only at the scan instants at which something can change, and at each of
 them exactly as a PLC scanning every `plc.scan_s` would: the first scan at or after a host write
-arrives (entries, write_index, heartbeat), the first scan at which the encoder reaches a published
-entry's fire pulse (from the belt's exact count, not an estimate), and the timers the FB reports
+arrives (entries, the publish, heartbeat), the first scan at which the encoder reaches the fire
+pulse of an entry the FB has taken (from the belt's exact count, not an estimate), and the timers the FB reports
 (`next_event_us`: a blow to close, the watchdog). `sim.every_scan` scans every instant instead
 (the brute-force reference). Writes from the network land in the image at the scan that first
 sees them (the PLC's communication slot between scans).
@@ -43,7 +43,6 @@ class SoftPlc:
         self._due: list[tuple[int, int]] = []  # (unwrapped fire pulse, seq) of published entries
         self._done: set[int] = set()
         self._due_scan = (None, -1)  # (pulse, its scan) of the earliest due entry
-        self._published = 0
         self._fire_index = 0
         self.records: dict[int, tuple[FireRecord, int]] = {}  # seq -> (record, scan µs it was logged)
         self.on_record: Callable[[FireRecord, int], None] | None = None
@@ -108,22 +107,20 @@ class SoftPlc:
         image, codec = self.image, self.codec
         enc = self.belt.count(t_us)
         inbox = self.inbox
-        if inbox and inbox[0][0] <= t_us:
-            while inbox and inbox[0][0] <= t_us:
-                _, off, data = inbox.popleft()
-                image[off:off + len(data)] = data
-            wi = codec.get(image, "write_index")
-            while self._published != wi:
-                e = codec.ring_entry(image, self._published)
-                pulse = enc + wrap_i32(e.fire_pulse - wrap_i32(enc))
-                heapq.heappush(self._due, (pulse, self._published))
-                self._published = (self._published + 1) & 0xFFFFFFFF
+        while inbox and inbox[0][0] <= t_us:
+            _, off, data = inbox.popleft()
+            image[off:off + len(data)] = data
+        taken = self.fb.read_index
         events = self.fb.scan(image, t_us, enc)
         self.scans += 1
         self.last_scan = t_us
         if events:
             self.valves.switch(t_us, events)
         fb = self.fb
+        while taken != fb.read_index:  # entries this scan took: the scan at their pulse is due
+            e = codec.ring_entry(image, taken)
+            heapq.heappush(self._due, (enc + wrap_i32(e.fire_pulse - wrap_i32(enc)), e.seq))
+            taken = (taken + 1) & 0xFFFFFFFF
         while self._fire_index != fb.fire_index:
             rec = codec.fire_record(image, self._fire_index)
             self._fire_index = (self._fire_index + 1) & 0xFFFFFFFF
@@ -135,3 +132,16 @@ class SoftPlc:
     # -- what the host may read ---------------------------------------------------------------
     def read(self, name: str) -> int:
         return self.codec.get(self.image, name)
+
+    def read_bytes(self, offset: int, size: int) -> bytes:
+        """What a read request arriving now gets: the image as the last scan left it, with the
+        host writes that reached the data block since (they wait in the inbox for the next scan)."""
+        out = bytearray(self.image[offset:offset + size])
+        now = self.env.now
+        for at, off, data in self.inbox:
+            if at > now:
+                break
+            lo, hi = max(off, offset), min(off + len(data), offset + size)
+            if lo < hi:
+                out[lo - offset:hi - offset] = data[lo - off:hi - off]
+        return bytes(out)

@@ -1,42 +1,38 @@
-"""The host side of the PLC handshake (DESIGN §4): plans into the plan ring, fire log back.
+"""The host side of the PLC handshake (README "PLC download"): plans into the plan ring, fire log back.
 
     dl = Downloader(transport, layout, cfg)
     dl.connect()                      # identity check; adopts the PLC's write/read/fire indices
-    seq = dl.submit(entry, ident)     # queue a plan (seq = the ring index it will occupy)
+    seq = dl.submit(lane, pulse, mask, duration_us, ident)   # queue a plan
     dl.publish()                      # write queued entries, then write_index (+ heartbeat)
     for rec, ident in dl.poll(): ...  # new fire-log records, with the ident of their plan
     dl.tick()                         # heartbeat when due (call it at least every heartbeat_s)
 
-Rules: entries are written first (whole entries per request, at most the PDU), `write_index`
-last in a write of its own (together with the host heartbeat, its host-owned neighbour); no
-PLC-owned byte is ever written. A full ring is backpressure: `publish` re-reads read_index and
-waits (heartbeat going) up to plc.ring_full_timeout_s, then raises RingFullError. On a lost
-connection it reconnects (up to plc.reconnect_timeout_s), re-reads write_index and resends by
-seq: entries the PLC already has (write_index past them) are not sent again, the rest are.
+The handshake itself is `host.download_core.DownloadCore` (sans-I/O, shared with the HIL); this
+module performs its requests over a `host.transport`, reconnects (up to plc.reconnect_timeout_s)
+when the link drops, and keeps the outcome of every plan: `lost` holds each plan that can no
+longer be blown, with the reason, and `outcomes` counts the fire-log outcomes of our plans.
 """
 from __future__ import annotations
 
 import json
 import math
 import time
-from collections import deque
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable
 
 from host.config import Config
+from host.download_core import (DownloadCore, DownloadError, Limits, Logged, Lost, Note, Plan, Read, Resent,
+                                RingFull, RingFullError)
 from host.transport import Transport, TransportError
-from plc_logic.codec import Codec, FireRecord, PlanEntry
-from plc_logic.layout import FLAGS, STATUS_BIT, Layout
+from plc_logic.codec import FireRecord
+from plc_logic.function_block import FBParams
+from plc_logic.layout import FLAGS, Layout
+
+__all__ = ["Downloader", "DownloadError", "RingFullError", "BadPlan", "PlanLines", "entry_fields", "outcome",
+           "record_json"]
 
 M32 = 0xFFFFFFFF
-
-
-class DownloadError(Exception):
-    """The download cannot go on (identity, full ring, lost PLC); one line for the user."""
-
-
-class RingFullError(DownloadError):
-    pass
 
 
 class BadPlan(ValueError):
@@ -91,12 +87,6 @@ def record_json(rec: FireRecord, ident: Any = None) -> dict[str, Any]:
 
 
 @dataclass
-class _Queued:
-    entry: PlanEntry
-    ident: Any
-
-
-@dataclass
 class Downloader:
     """Plans to one PLC over one transport (not thread-safe: one thread owns it)."""
 
@@ -106,79 +96,63 @@ class Downloader:
     note: Callable[[str], None] = lambda msg: None
     clock: Callable[[], float] = time.monotonic
     sleep: Callable[[float], None] = time.sleep
-    write_index: int | None = None  # what the PLC has published (None until connected)
-    read_index: int = 0
-    heartbeat: int = 0
-    fire_seen: int = 0
-    queue: deque = field(default_factory=deque)
-    inflight: dict[int, Any] = field(default_factory=dict)  # seq -> ident, published, not logged
-    status: dict[str, int] = field(default_factory=dict)
-    _hb_at: float = -1e9
+    lost: list[tuple[Plan, str, str]] = field(default_factory=list)  # (plan, reason, why) of plans lost
+    outcomes: Counter = field(default_factory=Counter)  # fire-log outcome -> plans of ours
 
     def __post_init__(self) -> None:
-        self.codec = Codec(self.layout)
         p = self.cfg.plc
-        self.heartbeat_s, self.full_timeout_s = p.heartbeat_s, p.ring_full_timeout_s
-        self.reconnect_timeout_s, self.poll_s = p.reconnect_timeout_s, max(p.scan_s, 0.0005)
-        self._wi_off = self.layout.field("write_index").offset
-        self._hb_off = self.layout.field("host_heartbeat").offset
-        assert self._hb_off == self._wi_off + 4, "publish writes write_index and host_heartbeat together"
+        self.reconnect_timeout_s = p.reconnect_timeout_s
+        self.core = DownloadCore(self.layout, Limits(
+            max_write=0, max_read=0, heartbeat=p.heartbeat_s, full_timeout=p.ring_full_timeout_s,
+            full_poll=max(p.scan_s, 0.0005), late_tolerance_pulses=FBParams.from_config(self.cfg).late_tolerance_pulses,
+            name=str(self.transport.url)))
+        self.codec = self.core.codec
         self.connected = False
+        self._logged: list[tuple[FireRecord, Any]] = []
+        self._full: list[str] = []
+
+    # --- the state the core keeps ---------------------------------------------------------
+    @property
+    def write_index(self) -> int | None:
+        return self.core.write_index
+
+    @property
+    def heartbeat(self) -> int:
+        return self.core.heartbeat
+
+    @property
+    def inflight(self) -> dict[int, Plan]:
+        """seq -> plan, published and without a fire-log record yet."""
+        return self.core.inflight
+
+    @property
+    def status(self) -> dict[str, int]:
+        """The PLC-owned header fields as last read."""
+        return self.core.status
+
+    @property
+    def pending(self) -> int:
+        """Plans queued, not yet published."""
+        return len(self.core.queue)
+
+    def free(self) -> int:
+        """Ring slots free as far as the host knows."""
+        return self.core.free()
 
     # --- connection -----------------------------------------------------------------------
     def connect(self) -> None:
         self.transport.connect()
+        self._limits()
         self.connected = True
-        self._sync()
+        self.core.connected(self.clock())
+        self._drive(lambda: not self.core._sync)
 
     def close(self) -> None:
         self.transport.close()
         self.connected = False
 
-    def _sync(self) -> None:
-        """Check identity, read the indices, reconcile the queue with the PLC's write_index."""
-        c = self.codec
-        buf = self.transport.read(0, c.header_size)
-        problems = c.identity_problems(buf)
-        if problems:
-            raise DownloadError(f"{self.transport.url}: not the flexsort data block of this configuration: "
-                                + "; ".join(problems)
-                                + " (is the PLC program loaded and running, built from `flexsort plc export` "
-                                  "with the same belt.lanes and [plc] capacities?)")
-        wi, ri = c.get(buf, "write_index"), c.get(buf, "read_index")
-        if (wi - ri) & M32 > self.layout.ring_capacity:
-            raise DownloadError(f"{self.transport.url}: write_index {wi} - read_index {ri} exceeds the ring capacity "
-                                f"{self.layout.ring_capacity}: the data block is inconsistent (PLC not started?)")
-        self.read_index = ri
-        self.heartbeat = c.get(buf, "host_heartbeat")
-        if self.write_index is None:
-            self.fire_seen = c.get(buf, "fire_index")
-        elif not self._reconcile(wi):
-            self.fire_seen = c.get(buf, "fire_index")
-        self.write_index = wi
-        self._renumber()
-
-    def _reconcile(self, wi: int) -> bool:
-        """Account for what the PLC has; False when its write_index makes no sense to us."""
-        published = (wi - self.write_index) & M32
-        if published == 0:
-            return True
-        if published <= len(self.queue):  # a publish reached the PLC before the link dropped
-            for _ in range(published):
-                q = self.queue.popleft()
-                self.inflight[q.entry.seq] = q.ident
-            return True
-        self.note(f"{self.transport.url}: write_index is {wi}, expected {self.write_index}: the PLC restarted "
-                  f"or another host writes; {len(self.queue)} queued plans get new seqs, "
-                  f"{len(self.inflight)} published plans may be lost")
-        self.inflight.clear()
-        return False
-
-    def _renumber(self) -> None:
-        for k, q in enumerate(self.queue):
-            seq = (self.write_index + k) & M32
-            if q.entry.seq != seq:
-                q.entry = q.entry._replace(seq=seq)
+    def _limits(self) -> None:
+        self.core.set_request_sizes(self.transport.max_write, self.transport.max_read)
 
     def _recover(self, why: TransportError) -> None:
         """Reconnect until plc.reconnect_timeout_s; DownloadError when it does not come back."""
@@ -189,146 +163,108 @@ class Downloader:
             try:
                 self.transport.close()
                 self.transport.connect()
-                self._sync()
-                self.note(f"{self.transport.url}: reconnected; resending from seq {self.write_index}")
+                self._limits()
+                self.core.connected(self.clock())
+                self._perform()  # the sync
+                self.note(f"{self.transport.url}: reconnected; write_index {self.core.write_index}, "
+                          f"{len(self.core.queue)} plans to publish, {len(self.core.inflight)} awaiting their record")
                 return
             except TransportError as e:
+                self.core.lost()
                 if self.clock() + delay > deadline:
                     raise DownloadError(f"{e} (gave up after {self.reconnect_timeout_s} s)") from None
                 self.sleep(delay)
                 delay = min(delay * 2, 0.5)
 
-    def _retrying(self, fn: Callable[[], Any]) -> Any:
-        while True:
+    # --- driving the core -----------------------------------------------------------------
+    def _perform(self) -> bool:
+        """Perform the core's next request; False when it has none now."""
+        core = self.core
+        req = core.next_request(self.clock())
+        if req is None:
+            self._events()
+            return False
+        if isinstance(req, Read):
+            answer: bytes | None = self.transport.read(req.offset, req.size)
+        else:
+            self.transport.write(req.offset, req.data)
+            answer = None
+        core.receive(answer, self.clock())
+        self._events()
+        return True
+
+    def _drive(self, done: Callable[[], bool], wait: bool = True) -> None:
+        """Perform requests until `done()`; when the core has none, wait for its next time (or
+        return, `wait` False)."""
+        while not done():
             try:
-                return fn()
+                performed = self._perform()
             except TransportError as e:
+                self.core.lost()
                 self._recover(e)
+                continue
+            if self._full:
+                raise RingFullError(self._full.pop())
+            if performed:
+                continue
+            if not wait or done():
+                return
+            now = self.clock()
+            wake = self.core.wake_at(now)
+            if wake is None:
+                return
+            self.sleep(min(max(0.0, wake - now), 0.05))
+
+    def _events(self) -> None:
+        for ev in self.core.take_events():
+            if isinstance(ev, Logged):
+                self._logged.append((ev.record, ev.ident))
+                if ev.ident is not None:
+                    self.outcomes[outcome(ev.record)] += 1
+            elif isinstance(ev, Lost):
+                self.lost.append((ev.plan, ev.reason, ev.why))
+                self.note(f"lost id {ev.plan.ident!r} (seq {ev.plan.entry.seq}): {ev.why}")
+            elif isinstance(ev, RingFull):
+                self._full[:] = [f"{ev.why}; {ev.queued} plans not published"]
+            elif isinstance(ev, Resent):
+                self.note(f"resending id {ev.plan.ident!r} ({ev.reason}): seq {ev.old_seq} -> {ev.plan.entry.seq}")
+            elif isinstance(ev, Note):
+                self.note(ev.text)
 
     # --- plans ----------------------------------------------------------------------------
     def submit(self, lane: int, fire_pulse: int, port_mask: int, duration_us: int, ident: Any = None) -> int:
-        """Queue one plan; its seq (final unless the PLC's indices reset before it is published)."""
-        if self.write_index is None:
-            raise DownloadError("not connected")
-        seq = (self.write_index + len(self.queue)) & M32
-        self.queue.append(_Queued(PlanEntry(seq, lane, fire_pulse, port_mask, duration_us), ident))
-        return seq
-
-    @property
-    def pending(self) -> int:
-        """Plans queued, not yet published."""
-        return len(self.queue)
+        """Queue one plan; its seq (final unless the PLC's indices change before it is published)."""
+        return self.core.submit(lane, fire_pulse, port_mask, duration_us, ident)
 
     def publish(self) -> int:
-        """Publish everything queued (waiting on a full ring); the number published."""
-        done = 0
-        while self.queue:
-            done += self._retrying(self._publish_some)
-        return done
-
-    def _free(self) -> int:
-        return self.layout.ring_capacity - ((self.write_index - self.read_index) & M32)
-
-    def _publish_some(self) -> int:
-        if self._free() <= 0:
-            self._wait_free()
-        n = min(self._free(), len(self.queue))
-        batch = [self.queue[k].entry for k in range(n)]
-        self._write_entries(batch)
-        wi = (self.write_index + n) & M32
-        self.heartbeat = (self.heartbeat + 1) & M32
-        self.transport.write(self._wi_off, self.codec.host_block.pack(wi, self.heartbeat))
-        self._hb_at = self.clock()
-        self.write_index = wi
-        for _ in range(n):
-            q = self.queue.popleft()
-            self.inflight[q.entry.seq] = q.ident
-        return n
-
-    def _write_entries(self, batch: list[PlanEntry]) -> None:
-        """Whole entries per request, split where the ring wraps."""
-        lay, stride = self.layout, self.layout.ring.stride
-        per_write = max(1, self.transport.max_write // stride)
-        k = 0
-        while k < len(batch):
-            slot = batch[k].seq % lay.ring_capacity
-            n = min(per_write, lay.ring_capacity - slot, len(batch) - k)
-            self.transport.write(lay.ring.offset + slot * stride, self.codec.encode_entries(batch[k:k + n]))
-            k += n
-
-    def _wait_free(self) -> None:
-        deadline = self.clock() + self.full_timeout_s
-        delay = self.poll_s
-        while True:
-            self.read_index = self.codec.get(self.transport.read(self.layout.field("read_index").offset, 4),
-                                             "read_index", self.layout.field("read_index").offset)
-            if self._free() > 0:
-                return
-            if self.clock() >= deadline:
-                raise RingFullError(f"{self.transport.url}: plan ring full for {self.full_timeout_s} s: the PLC is "
-                                    f"not taking entries (read_index stuck at {self.read_index}, write_index "
-                                    f"{self.write_index}); {len(self.queue)} plans not published")
-            self._beat()
-            self.sleep(delay)
-            delay = min(delay * 2, 0.05)
-
-    # --- heartbeat and fire log -----------------------------------------------------------
-    def _beat(self) -> None:
-        if self.clock() - self._hb_at >= self.heartbeat_s:
-            self.heartbeat = (self.heartbeat + 1) & M32
-            self.transport.write(self._hb_off, self.heartbeat.to_bytes(4, "big"))
-            self._hb_at = self.clock()
+        """Publish everything queued (waiting on a full ring, RingFullError after
+        plc.ring_full_timeout_s); the number published."""
+        before = len(self.core.queue) + len(self.core._batch)
+        self._drive(lambda: not self.core.queue and not self.core._batch)
+        return before
 
     def tick(self) -> None:
-        """Bump the host heartbeat when it is due (reconnecting when the link is lost)."""
-        self._retrying(self._beat)
+        """Bump the host heartbeat when it is due (reconnecting when the link is lost); plans the
+        core queued again (a restart's resend) go out too."""
+        self._drive(lambda: False, wait=False)
 
     def poll(self) -> list[tuple[FireRecord, Any]]:
         """Read the PLC state and every fire-log record written since the last poll."""
-        return self._retrying(self._poll)
-
-    def _poll(self) -> list[tuple[FireRecord, Any]]:
-        c, lay = self.codec, self.layout
-        off = c.plc_state_offset
-        buf = self.transport.read(off, c.plc_state_size)
-        self.status = {name: c.get(buf, name, off) for name in c.plc_state_names}
-        self.read_index = self.status["read_index"]
-        if self.status["status"] & STATUS_BIT["ring_error"]:
-            raise DownloadError(f"{self.transport.url}: the PLC reports a ring error (write_index - read_index "
-                                f"exceeds {lay.ring_capacity}); its read_index is {self.read_index}")
-        fi = self.status["fire_index"]
-        new = (fi - self.fire_seen) & M32
-        if new == 0:
-            return []
-        if new > lay.fire_log_capacity:
-            self.note(f"{self.transport.url}: {new - lay.fire_log_capacity} fire-log records were overwritten "
-                      "before they were read")
-            self.fire_seen = (fi - lay.fire_log_capacity) & M32
-            new = lay.fire_log_capacity
-        out = []
-        stride = lay.fire_log.stride
-        start = self.fire_seen
-        while new:
-            slot = start % lay.fire_log_capacity
-            n = min(new, lay.fire_log_capacity - slot)
-            data = self.transport.read(lay.fire_log.offset + slot * stride, n * stride)
-            for k in range(n):
-                rec = c.decode_record(data, k * stride)
-                out.append((rec, self.inflight.pop(rec.seq, None)))
-            start, new = (start + n) & M32, new - n
-        self.fire_seen = fi
+        self.core.request_poll()
+        self._drive(lambda: not self.core._poll and not self.core._fire_reads and not self.core.busy)
+        out, self._logged = self._logged, []
         return out
 
     def wait_logged(self, timeout_s: float, on_record: Callable[[FireRecord, Any], None]) -> None:
-        """Poll (heartbeat going) until every published plan has its fire-log record."""
+        """Poll (heartbeat going) until every plan has its fire-log record (or is reported lost)."""
         deadline = self.clock() + timeout_s
         beat, beat_at = None, self.clock()
         stall = max(1.0, 20 * self.cfg.plc.scan_s)
-        while self.inflight:
+        while self.core.unresolved:
             for rec, ident in self.poll():
                 on_record(rec, ident)
             self.tick()
-            if not self.inflight:
+            if not self.core.unresolved:
                 return
             now = self.clock()
             hb = self.status.get("plc_heartbeat")
@@ -336,9 +272,9 @@ class Downloader:
                 beat, beat_at = hb, now
             elif now - beat_at > stall:
                 raise DownloadError(f"{self.transport.url}: the PLC is not scanning (plc_heartbeat stuck at {hb} "
-                                    f"for {stall:.1f} s); {len(self.inflight)} plans without a fire-log record")
+                                    f"for {stall:.1f} s); {self.core.unresolved} plans without a fire-log record")
             if now > deadline:
-                raise DownloadError(f"{self.transport.url}: {len(self.inflight)} plans without a fire-log record "
+                raise DownloadError(f"{self.transport.url}: {self.core.unresolved} plans without a fire-log record "
                                     f"after {timeout_s} s")
             self.sleep(self.cfg.plc.poll_s)
 
