@@ -24,7 +24,7 @@ from hil.vision import Detections
 
 if TYPE_CHECKING:
     from hil.depth_path import DepthPath
-from host.config import Config
+from foundation.config import Config
 from host.download_core import DownloadCore, Event, Limits, Lost, Published, Read, Request, Resent, RingFull
 from plc_logic.codec import PlanEntry
 from plc_logic.function_block import FBParams

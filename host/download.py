@@ -21,7 +21,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable
 
-from host.config import Config
+from foundation.config import Config
 from host.download_core import (DownloadCore, DownloadError, Limits, Logged, Lost, Note, Plan, Read, Resent,
                                 RingFull, RingFullError)
 from host.transport import Transport, TransportError
