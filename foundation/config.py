@@ -66,9 +66,15 @@ def between(lo: float, hi: float) -> Check:
     return check
 
 
-def key(default: T, doc: str, check: Check | None = None) -> T:
-    """One key of a section: its default, its documentation and an optional value check."""
-    field: T = dataclasses.field(default=default, metadata={"doc": doc, "check": check})
+def key(default: T, doc: str, check: Check | None = None, parse: Callable[[Any], Any] | None = None,
+        table: str | None = None) -> T:
+    """One key of a section: its default, its documentation and an optional value check.
+
+    `parse`: a structured value (an array of tables) has its own parser, given the TOML value
+    (or the `--set` value in TOML's inline syntax), raising ConfigError. `table`: the key is
+    written in a file as the top-level array of tables `[[table]]` (as well as under its section)."""
+    field: T = dataclasses.field(default=default, metadata={"doc": doc, "check": check, "parse": parse,
+                                                            "table": table})
     return field
 
 
@@ -101,6 +107,8 @@ class Key:
     doc: str
     check: Check | None = None
     optional: bool = False  # may be left unset (None)
+    parse: Callable[[Any], Any] | None = None  # a structured value (array of tables): its own parser
+    table: str | None = None  # also written as the top-level array of tables [[table]]
 
     @property
     def path(self) -> str:
@@ -108,6 +116,7 @@ class Key:
 
 
 _TYPE_NAMES = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}
+TABLES = "[[]]"  # _read_toml's entry of the top-level arrays of tables, by name
 
 
 def _load_parts() -> None:
@@ -131,7 +140,7 @@ def _keys_of(cls: type) -> list[Key]:
         optional = type(None) in args
         base = next(a for a in args if a is not type(None)) if optional else t
         out.append(Key(cls.__section__, f.name, base, f.default, f.metadata["doc"],  # type: ignore[attr-defined]
-                       f.metadata["check"], optional))
+                       f.metadata["check"], optional, f.metadata.get("parse"), f.metadata.get("table")))
     return out
 
 
@@ -151,6 +160,8 @@ def _coerce(key: Key, value: Any) -> Any:
         if key.optional:
             return None
         raise ConfigError(f"{key.path}: must be set")
+    if key.parse is not None:
+        return key.parse(value)
     t = key.type
     if t is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -182,6 +193,11 @@ def parse_set_value(key: Key, text: str) -> Any:
     text = text.strip()
     if key.optional and text.lower() in ("", "none", "null", "unset"):
         return None
+    if key.parse is not None:  # a structured value: TOML's inline syntax
+        try:
+            return tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{key.path}: not a TOML value (got {text!r}: {e})") from None
     if key.type is str:
         return text
     if key.type is bool:
@@ -219,6 +235,9 @@ def _read_toml(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, dict[str, A
             for sec, vals in _read_toml(path.parent / inc, seen + (path,)).items():
                 merged.setdefault(sec, {}).update(vals)
     for sec, vals in data.items():
+        if isinstance(vals, list) and all(isinstance(v, dict) for v in vals):  # [[name]]: see TABLES
+            merged.setdefault(TABLES, {})[sec] = vals
+            continue
         if not isinstance(vals, dict):
             raise ConfigError(f"{path}: {sec}: expected a [section] table, got a value")
         merged.setdefault(sec, {}).update(vals)
@@ -312,9 +331,14 @@ def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -
     flat: dict[str, Any] = {}
     file = Path(path) if path is not None else DEFAULT_CONFIG
     if path is not None or file.exists():
+        tables = {k.table: k.path for k in keys.values() if k.table}
         for sec, vals in _read_toml(file).items():
             for name, value in vals.items():
                 p = f"{sec}.{name}"
+                if sec == TABLES:
+                    if name not in tables:
+                        raise ConfigError(f"[[{name}]]: unknown array of tables (in {file})")
+                    p = tables[name]
                 if p not in keys:
                     raise ConfigError(f"{p}: unknown key (in {file})")
                 flat[p] = _coerce(keys[p], value)
@@ -334,5 +358,5 @@ def keys_markdown() -> str:
     rows = ["| key | type | default | meaning |", "|---|---|---|---|"]
     for k in schema().values():
         default = "unset" if k.default is None else json.dumps(k.default)
-        rows.append(f"| `{k.path}` | {k.type.__name__} | {default} | {k.doc} |")
+        rows.append(f"| `{k.path}` | {'array of tables' if k.parse else k.type.__name__} | {default} | {k.doc} |")
     return "\n".join(rows)

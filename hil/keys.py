@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from foundation.errors import ConfigError
 from foundation.config import Config, fraction, key, non_negative, one_of, positive, section, validator
+from hil.fault_table import check_against, parse_faults
 
 STRATEGIES = ("nir-fixed", "depth-fixed", "flexible")
 
@@ -28,6 +29,7 @@ class Sim:
     encoder_start: int = key(0, "encoder count at t = 0 (signed 32-bit; set near 2147483647 to exercise the wrap)", _int_range(-2 ** 31, 2 ** 31 - 1))
     every_scan: bool = key(False, "call the function block at every scan instead of only at the scans where something can change (a brute-force reference for the fast mode)")
     scan_phase_s: float = key(0.0, "time of the PLC's first scan after t = 0 (s), within one scan", non_negative)
+    faults: tuple = key((), "faults injected into the run: the top-level array of tables [[faults]], each with kind, at_s, for_s and its kind's keys (README, HIL, Faults)", parse=parse_faults, table="faults")
 
 
 @section("host")
@@ -156,6 +158,7 @@ def check_hil(cfg: Config) -> None:
                           f"(got {f.flat_fraction} + {f.oblate_fraction})")
     if not b.gangue_min_m < b.gangue_max_m:
         raise ConfigError(f"bins.gangue_max_m: must exceed bins.gangue_min_m ({b.gangue_min_m} m) (got {b.gangue_max_m})")
+    check_against(cfg.sim.faults, cfg.belt.lanes, cfg.nozzles.grid_rows * cfg.nozzles.grid_cols)
     if cfg.sim.scan_phase_s >= cfg.plc.scan_s:
         raise ConfigError(f"sim.scan_phase_s: must be below plc.scan_s ({cfg.plc.scan_s} s) (got {cfg.sim.scan_phase_s})")
     if cfg.host.fixed_ports > cfg.nozzles.max_ports:
