@@ -13,16 +13,15 @@ from dataclasses import dataclass
 import numpy as np
 import simpy
 
-from hil import feeder, plant, vision
+from hil import fates, feeder, plant, vision
 from hil.belt import US, Belt
 from hil.depth_path import DepthPath
+from hil.faults import Injector, Ledger
 from hil.feeder import Pieces
 from hil.host import Host, PlanLog
-from hil.network import Link
 from hil.plc import SoftPlc
 from hil.valves import Blows, ValveBank
 from foundation.config import Config
-from plc_logic.codec import FireRecord
 from plc_logic.layout import FLAG
 
 TAIL_S = 1.5  # after the last piece leaves the edge: every blow is over, every piece has landed
@@ -56,6 +55,8 @@ class Run:
     counters: dict
     air_nl: float
     belt: Belt
+    fate: np.ndarray  # one of hil.fates.FATES per piece
+    fired_twice: int  # plans with more than one blow (must be 0)
 
 
 def _streams(seed: int) -> dict[str, np.random.Generator]:
@@ -116,17 +117,23 @@ def run(cfg: Config, scenario: str = "", progress: bool | None = None, trace: in
     env = simpy.Environment()
     valves = ValveBank(cfg, s.rng["valves"])
     plc = SoftPlc(env, cfg, s.belt, valves)
-    host = Host(env, cfg, plc, Link(cfg, s.rng["network"]), s.pieces.lane, s.det, s.depth)
-    env.process(deliver(env, s.arrivals, host.frames))
+    ledger = Ledger()
+    faults = Injector(env, cfg, plc, ledger)  # README "HIL", "Faults"; none: it changes nothing
+    link = faults.link(s.rng["network"])
+    faults.start(lambda: Host(env, cfg, plc, link, s.pieces.lane, s.det, s.depth))
+    env.process(faults.deliver(faults.arrivals(s.arrivals)))
     advance(env, s.end_us, progress)
-    fb = plc.fb
-    counters = {"executed": fb.executed, "late": fb.late, "overflow": fb.overflow, "clamped": fb.clamped,
-                "rejected": fb.rejected, "watchdog_trips": fb.watchdog_trips, "requests": host.requests,
-                "lost_segments": host.link.lost}
-    return finish(s, scenario, host, plc.records, valves, counters, plc.scans, trace)
+    fbs = [*plc.previous, plc.fb]  # a restart on a fresh block starts its counters from 0
+    counters = {k: sum(getattr(fb, k) for fb in fbs)
+                for k in ("executed", "late", "overflow", "clamped", "rejected", "watchdog_trips", "stale_writes")}
+    counters |= {"requests": sum(h.requests for h in faults.hosts), "lost_segments": link.lost,
+                 "host_sessions": len(faults.hosts), "plc_restarts": len(faults.of("plc_restart"))}
+    if faults.of("valve_stuck"):
+        valves.rework(faults.rework_valves)
+    return finish(s, scenario, faults.hosts[0], ledger, valves, counters, plc.scans, trace)
 
 
-def finish(s: Setup, scenario: str, host: Host, records: dict[int, tuple[FireRecord, int]], valves: ValveBank,
+def finish(s: Setup, scenario: str, host: Host, ledger: Ledger, valves: ValveBank,
            counters: dict, scans: int, trace: int) -> Run:
     """The fire log per piece, the blow onsets, the flights: the Run of an event loop."""
     cfg, belt, pieces, det = s.cfg, s.belt, s.pieces, s.det
@@ -139,10 +146,8 @@ def finish(s: Setup, scenario: str, host: Host, records: dict[int, tuple[FireRec
     off_scan = np.full(n, -1, dtype=np.int64)
     air_on = np.full(n, -1, dtype=np.int64)
     air_off = np.full(n, -1, dtype=np.int64)
-    for seq, (rec, t_log) in records.items():
-        i = host.seq_piece.get(seq)
-        if i is None:
-            continue
+    fate, final, twice = fates.fates(host.log, ledger)
+    for i, (rec, t_log) in final.items():
         flags[i], on_pulse[i], off_pulse[i], duration[i] = rec.flags, rec.on_pulse, rec.off_pulse, rec.duration_us
         if not rec.flags & FLAG["not_fired"]:
             on_scan[i], off_scan[i] = t_log - rec.duration_us, t_log
@@ -166,7 +171,7 @@ def finish(s: Setup, scenario: str, host: Host, records: dict[int, tuple[FireRec
                                                                "errors": len(s.depth.errors)}
     return Run(cfg, scenario, pieces, det, host.log, s.t_edge.astype(np.int64), v_leave, flight, blows, flags,
                on_pulse, off_pulse, duration, on_scan, off_scan, air_on, air_off, onset, s.end_us,
-               time.perf_counter() - s.wall0, scans, counters, valves.air_nl(), belt)
+               time.perf_counter() - s.wall0, scans, counters, valves.air_nl(), belt, fate, twice)
 
 
 def advance(env: simpy.Environment, end_us: int, progress: bool | None) -> None:

@@ -11,7 +11,7 @@ the plans still queued (the line goes on).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 import simpy
@@ -69,6 +69,13 @@ class PlanLog:
         self.dropped = np.zeros(n, dtype=bool)
 
 
+class LinkLost(Exception):
+    """The request got no answer within `plc.timeout_s` (the link or the PLC is down)."""
+
+
+RETRY_US = 50_000  # a lost connection is tried again after this (as host.download's first retry)
+
+
 class Host:
     """The host service of the rig."""
 
@@ -95,10 +102,11 @@ class Host:
             full_timeout=round(cfg.plc.ring_full_timeout_s * US), full_poll=self.poll_us,
             late_tolerance_pulses=FBParams.from_config(cfg).late_tolerance_pulses, name="PLC", unit="µs"))
         self.requests = 0
+        self.timeout_us = max(1, round(cfg.plc.timeout_s * US))
+        self.on_events: Callable[[list[Event]], None] | None = None  # every event of the core (hil.faults)
         self._kick = env.event()  # new plans for the connection
         self._progress = env.event()  # plans published or lost
-        env.process(self.run())
-        env.process(self.beat())
+        self.procs = (env.process(self.run()), env.process(self.beat()))
 
     # -- the link -----------------------------------------------------------------------------
     def _perform(self, req: Request):
@@ -107,6 +115,9 @@ class Host:
         now = env.now
         arrive = self.link.one_way(now, "up")
         answer = None
+        if not self.link.up(arrive):  # a fault cut the link or the PLC is off: no answer comes
+            yield env.timeout(self.timeout_us)
+            raise LinkLost
         if isinstance(req, Read):
             yield env.timeout(arrive - now)
             answer = self.plc.read_bytes(req.offset, req.size)
@@ -115,6 +126,9 @@ class Host:
             self.plc.deliver(arrive, req.offset, req.data)
             back = self.link.one_way(arrive, "down")
         self.requests += 1
+        if not self.link.up(back):  # it got there, its answer did not
+            yield env.timeout(max(0, now + self.timeout_us - env.now))
+            raise LinkLost
         yield env.timeout(back - env.now)
         return answer
 
@@ -140,11 +154,19 @@ class Host:
                     yield self._kick if wake is None else env.timeout(max(1, wake - env.now)) | self._kick
                 self._kick = env.event()
                 continue
-            answer = yield from self._perform(req)
+            try:
+                answer = yield from self._perform(req)
+            except LinkLost:  # as host.download: reconnect, the core syncs
+                core.lost()
+                yield env.timeout(RETRY_US)
+                core.connected(env.now)
+                continue
             core.receive(answer, env.now)
             self._events(core.take_events())
 
     def _events(self, events: list[Event]) -> None:
+        if self.on_events is not None and events:
+            self.on_events(events)
         log, moved = self.log, False
         for ev in events:
             if isinstance(ev, Published):

@@ -9,12 +9,14 @@
 - blow_onset_error_mm: |belt travel between the moment the air reached the nozzle and the moment
   the plan meant it to| (p50, p99, max), and its analytic floor
   v·scan/2 + one encoder count + v·valve jitter;
-- air_nl: air drawn by the valves (normal litres).
+- air_nl: air drawn by the valves (normal litres);
+- fates: how many pieces had each fate (`hil.fates.FATES`), fired_twice: plans that blew twice (0).
 """
 from __future__ import annotations
 
 import numpy as np
 
+from hil.fates import counts as fate_counts
 from hil.harness import Run
 from plc_logic.layout import FLAG
 
@@ -91,6 +93,8 @@ def metrics(run: Run) -> dict:
         "rejected": int(c["rejected"]),
         "network_requests": int(c["requests"]),
         "network_lost": int(c["lost_segments"]),
+        "fates": fate_counts(run.fate),  # README "HIL", "Faults": one per piece
+        "fired_twice": run.fired_twice,
     }
 
 

@@ -37,3 +37,7 @@ class Link:
         self._last[direction] = t
         self.sent += 1
         return t
+
+    def up(self, at_us: int) -> bool:
+        """Whether a message arriving at `at_us` gets through (`hil.faults.FaultyLink` cuts it)."""
+        return True

@@ -21,7 +21,7 @@ from hil.belt import Belt, ScanGrid
 from hil.valves import ValveBank
 from foundation.config import Config
 from plc_logic.codec import Codec, FireRecord, wrap_i32
-from plc_logic.function_block import FunctionBlock
+from plc_logic.function_block import FunctionBlock, ValveEvent
 from plc_logic.layout import Layout
 
 
@@ -37,6 +37,9 @@ class SoftPlc:
         self.codec = Codec(self.layout)
         self.image = self.codec.new_image()
         self.fb = FunctionBlock(self.layout, cfg)
+        self.cfg = cfg
+        self.previous: list[FunctionBlock] = []  # instances whose counters a fresh data block lost
+        self.off_until = -1  # powered off until then (hil.faults: plc_restart)
         self.every_scan = cfg.sim.every_scan
         self.inbox: deque[tuple[int, int, bytes]] = deque()  # (arrival µs, offset, bytes)
         self._kick = env.event()
@@ -60,7 +63,7 @@ class SoftPlc:
     # -- scheduling ---------------------------------------------------------------------------
     def next_scan(self) -> int | None:
         """The next scan instant at which a scan can change anything (None: none scheduled)."""
-        after = max(self.last_scan + 1, self.env.now)
+        after = max(self.last_scan + 1, self.env.now, self.off_until)
         grid = self.grid
         if self.every_scan:
             return grid.at_or_after(after)
@@ -128,6 +131,31 @@ class SoftPlc:
             self._done.add(rec.seq)
             if self.on_record is not None:
                 self.on_record(rec, t_us)
+
+    # -- a restart (hil.faults) ---------------------------------------------------------------
+    def power_cycle(self, on_us: int, retain: bool) -> None:
+        """The PLC goes off now (its outputs drop; the writes that reached it are in the block)
+        and scans again from `on_us` with a new function block instance, on the retained data
+        block or on a fresh one (README "Restart semantics")."""
+        now = self.env.now
+        closing = [ValveEvent(lane, 0, mask, 0) for lane, mask in enumerate(self.fb.outputs) if mask]
+        if closing:
+            self.valves.switch(now, closing)
+        while self.inbox and self.inbox[0][0] <= now:
+            _, off, data = self.inbox.popleft()
+            self.image[off:off + len(data)] = data
+        self.inbox.clear()
+        if not retain:
+            self.previous.append(self.fb)
+            self.image = self.codec.new_image()
+            self._fire_index = 0
+        self.fb = FunctionBlock(self.layout, self.cfg)
+        self._due.clear()
+        self._done.clear()
+        self._due_scan = (None, -1)
+        self.off_until = on_us
+        if not self._kick.triggered:
+            self._kick.succeed()
 
     # -- what the host may read ---------------------------------------------------------------
     def read(self, name: str) -> int:

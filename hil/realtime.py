@@ -16,6 +16,7 @@ import simpy
 import simpy.rt
 
 from hil.belt import US
+from hil.faults import Ledger
 from hil.harness import Run, advance, deliver, finish, prepare
 from hil.host import Host
 from hil.valves import ValveBank
@@ -122,4 +123,4 @@ def run_realtime(cfg: Config, scenario: str = "", listen: str | None = None, pro
                 "fire_log_read": len(host.polled),
                 "fire_log_mismatch": sum(host.polled.get(q) != r for q, (r, _) in logged.items()),
                 "download_errors": len(host.errors)}
-    return finish(s, scenario, host, logged, valves, counters, plc.scans, trace)
+    return finish(s, scenario, host, Ledger.of_records(logged, host.seq_piece), valves, counters, plc.scans, trace)

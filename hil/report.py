@@ -25,6 +25,8 @@ COLUMNS = [
     # the valves and the flight
     "valve_open_s", "valve_close_s", "onset_error_mm", "t_edge_s", "leave_speed_mps", "blows_reaching",
     "jet_dv_mps", "hit", "landing_m", "bin",
+    # what became of it (README "HIL", "Faults")
+    "fate",
 ]
 
 
@@ -72,6 +74,7 @@ def write_pieces_csv(run: Run, path: Path) -> None:
                 _s(int(run.air_on_us[i])), _s(int(run.air_off_us[i])), _f(run.onset_error_mm[i], 4),
                 _s(int(run.t_edge_us[i])), _f(run.v_leave[i]), int(run.flight.blows[i]),
                 _f(run.flight.jet_dv_mps[i], 4), int(hit[i]), _f(run.flight.landing_m[i], 4), BINS[int(bins[i])],
+                run.fate[i],
             ])
 
 

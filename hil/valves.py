@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -88,6 +89,12 @@ class ValveBank:
                     low = bits & -bits
                     self._open_since[lane][low.bit_length() - 1] = t_on
                     bits ^= low
+
+    def rework(self, fn: Callable[[list[tuple[int, int, int, int]]], list[tuple[int, int, int, int]]]) -> None:
+        """Replace the air segments (lane, port, on µs, off µs) by fn(segments): a stuck valve
+        (`hil.faults`) blows when its coil is off or not when it is on; the air follows."""
+        self._segments = fn(self._segments)
+        self.port_us = sum(off - on for _, _, on, off in self._segments)
 
     def air_nl(self) -> float:
         return self.port_us / US * self.nl_per_port_s
