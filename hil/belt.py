@@ -131,6 +131,13 @@ class Belt:
                 return t
         return math.inf
 
+    def unjump(self, n: int) -> int:
+        """The belt's own count when the encoder first reads `n` (n less the jumps before then)."""
+        if not self.jumps:
+            return n
+        t = self.time_at_count(n)
+        return n - self.offset(math.ceil(t)) if math.isfinite(t) else n
+
     def _time_at_travel_count(self, n: int) -> float:
         """When start + floor(travel · ppm) reaches n (no jumps)."""
         x = (n - self.start) / self.ppm

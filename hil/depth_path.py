@@ -67,11 +67,12 @@ class DepthPath:
 
     def feed_frame(self, encoder: int) -> list[dict]:
         """Render the view at `encoder` (unwrapped) and feed it, as the camera reports it."""
-        travel = (encoder - self.belt.start) / self.ppm
+        seen = self.belt.unjump(encoder)  # what is in view: the belt's own count (hil.belt: encoder_jump)
+        travel = (seen - self.belt.start) / self.ppm
         s = self.pieces.s_cam_m  # sorted
         lo = np.searchsorted(s, travel - self.hi - self.reach, "left")
         hi = np.searchsorted(s, travel - self.lo + self.reach, "right")
-        frame = self.renderer.render(self.truth[lo:hi], encoder, reuse=True)  # (the fuser keeps no frame)
+        frame = self.renderer.render(self.truth[lo:hi], seen, reuse=True)  # (the fuser keeps no frame)
         self.frames += 1
         return self.fuser.feed_frame(frame, int(wrap_int32(encoder)), frame_id=self.frames)
 

@@ -158,6 +158,7 @@ class Injector:
         if self.hosts:  # one plan log for the run: a new session goes on with it
             host.log, host.seq_piece = self.hosts[0].log, self.hosts[0].seq_piece
         host.on_events = self.ledger.on_events
+        host.poll_fire_log = bool(self.faults)
         self.hosts.append(host)
         self.host = host
 

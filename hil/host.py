@@ -104,6 +104,7 @@ class Host:
         self.requests = 0
         self.timeout_us = max(1, round(cfg.plc.timeout_s * US))
         self.on_events: Callable[[list[Event]], None] | None = None  # every event of the core (hil.faults)
+        self.poll_fire_log = False  # read the fire log every plc.poll_s (hil.faults: to recover as serve does)
         self._kick = env.event()  # new plans for the connection
         self._progress = env.event()  # plans published or lost
         self.procs = (env.process(self.run()), env.process(self.beat()))
@@ -144,12 +145,18 @@ class Host:
         """The connection: whatever the download core asks for, one request at a time."""
         env, core = self.env, self.core
         core.connected(env.now)
+        polled = env.now
         while True:
             yield from self._stalled()
+            if self.poll_fire_log and core.inflight and env.now - polled >= self.poll_us:
+                core.request_poll()  # as `serve`: the records tell of cancels and restarts
+                polled = env.now
             req = core.next_request(env.now)
             self._events(core.take_events())
             if req is None:
                 wake = core.wake_at(env.now)
+                if self.poll_fire_log and core.inflight:
+                    wake = polled + self.poll_us if wake is None else min(wake, polled + self.poll_us)
                 if not self._kick.triggered:
                     yield self._kick if wake is None else env.timeout(max(1, wake - env.now)) | self._kick
                 self._kick = env.event()

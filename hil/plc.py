@@ -38,6 +38,7 @@ class SoftPlc:
         self.image = self.codec.new_image()
         self.fb = FunctionBlock(self.layout, cfg)
         self.cfg = cfg
+        self._fields = {f.name: f for f in self.layout.header}
         self.previous: list[FunctionBlock] = []  # instances whose counters a fresh data block lost
         self.off_until = -1  # powered off until then (hil.faults: plc_restart)
         self.every_scan = cfg.sim.every_scan
@@ -157,6 +158,20 @@ class SoftPlc:
         if not self._kick.triggered:
             self._kick.succeed()
 
+    def _live_fields(self, out: bytearray, offset: int, now: int) -> None:
+        """Fast mode skips the scans that change nothing but the PLC heartbeat, clock and encoder
+        fields: a read gets those as the last scan on the grid would have left them (the host's
+        resend judges a pulse by that encoder)."""
+        t = self.grid.at_or_after(now + 1) - self.grid.scan_us  # the last scan instant <= now
+        if self.last_scan < 0 or t <= self.last_scan or now < self.off_until:
+            return
+        scans = (t - self.last_scan) // self.grid.scan_us
+        for name, value in (("encoder", self.belt.count(t)), ("clock_us", t),
+                            ("plc_heartbeat", self.fb.plc_heartbeat + scans)):
+            f = self._fields[name]
+            if offset <= f.offset and f.offset + f.size <= offset + len(out):
+                self.codec.set(out, name, value & 0xFFFFFFFF if name != "encoder" else wrap_i32(value), offset)
+
     # -- what the host may read ---------------------------------------------------------------
     def read(self, name: str) -> int:
         return self.codec.get(self.image, name)
@@ -166,6 +181,7 @@ class SoftPlc:
         host writes that reached the data block since (they wait in the inbox for the next scan)."""
         out = bytearray(self.image[offset:offset + size])
         now = self.env.now
+        self._live_fields(out, offset, now)
         for at, off, data in self.inbox:
             if at > now:
                 break
