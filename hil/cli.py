@@ -122,6 +122,8 @@ def _run(args: argparse.Namespace) -> int:
     trace = 8 if args.report else 0
     if args.listen and not args.realtime:
         raise UsageError("hil run: --listen needs --realtime")
+    if args.realtime and cfg.sim.faults:
+        raise UsageError("hil run: [[faults]] (sim.faults) run in virtual time only, not with --realtime")
     if args.realtime:
         from hil.realtime import run_realtime
 
