@@ -17,20 +17,20 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable
 
 from foundation.config import Config
 from host.download_core import (DownloadCore, DownloadError, Limits, Logged, Lost, Note, Plan, Read, Resent,
                                 RingFull, RingFullError)
+from host.fates import Fates, outcome
 from host.transport import Transport, TransportError
 from plc_logic.codec import FireRecord
 from plc_logic.function_block import FBParams
 from plc_logic.layout import FLAGS, Layout
 
 __all__ = ["Downloader", "DownloadError", "RingFullError", "BadPlan", "PlanLines", "entry_fields", "outcome",
-           "record_json"]
+           "record_json", "lost_json"]
 
 M32 = 0xFFFFFFFF
 
@@ -67,23 +67,19 @@ def entry_fields(rec: dict[str, Any], lanes: int) -> tuple[int, int, int, int]:
     return lane, pulse, mask, dur
 
 
-def outcome(rec: FireRecord) -> str:
-    """One word for a fire-log record: fired, clamped, late, watchdog, invalid, cut."""
-    f = rec.flags
-    if f & FLAGS["invalid"][0]:
-        return "invalid"
-    if f & FLAGS["late"][0]:
-        return "late"
-    if f & FLAGS["watchdog"][0]:
-        return "watchdog" if f & FLAGS["not_fired"][0] else "cut"
-    return "clamped" if f & FLAGS["clamped"][0] else "fired"
-
-
 def record_json(rec: FireRecord, ident: Any = None) -> dict[str, Any]:
+    """A fire-log record as the JSON line of `plc download --wait` and `serve`."""
     out: dict[str, Any] = {"id": ident, "seq": rec.seq, "lane": rec.lane, "outcome": outcome(rec),
                            "flags": [n for n, (bit, _) in FLAGS.items() if rec.flags & bit]}
     out.update({k: getattr(rec, k) for k in ("port_mask", "fire_pulse", "on_pulse", "off_pulse", "duration_us")})
     return out
+
+
+def lost_json(plan: Plan, reason: str, why: str) -> dict[str, Any]:
+    """A plan that can no longer be blown, as a JSON line beside the records (outcome `lost`)."""
+    e = plan.entry
+    return {"id": plan.ident, "seq": e.seq, "lane": e.lane, "outcome": "lost", "reason": reason, "why": why,
+            "port_mask": e.port_mask, "fire_pulse": e.fire_pulse, "duration_us": e.duration_us}
 
 
 @dataclass
@@ -96,8 +92,8 @@ class Downloader:
     note: Callable[[str], None] = lambda msg: None
     clock: Callable[[], float] = time.monotonic
     sleep: Callable[[float], None] = time.sleep
-    lost: list[tuple[Plan, str, str]] = field(default_factory=list)  # (plan, reason, why) of plans lost
-    outcomes: Counter = field(default_factory=Counter)  # fire-log outcome -> plans of ours
+    on_lost: Callable[[Plan, str, str], None] | None = None  # a plan that can no longer be blown
+    fates: Fates = field(default_factory=Fates)  # what became of each of our plans
 
     def __post_init__(self) -> None:
         p = self.cfg.plc
@@ -138,6 +134,10 @@ class Downloader:
     def free(self) -> int:
         """Ring slots free as far as the host knows."""
         return self.core.free()
+
+    def unresolved(self) -> list[Any]:
+        """Ids of the plans submitted that have neither a fire-log record nor a reported loss."""
+        return self.core.unresolved_idents()
 
     # --- connection -----------------------------------------------------------------------
     def connect(self) -> None:
@@ -220,10 +220,12 @@ class Downloader:
             if isinstance(ev, Logged):
                 self._logged.append((ev.record, ev.ident))
                 if ev.ident is not None:
-                    self.outcomes[outcome(ev.record)] += 1
+                    self.fates.record(ev.record, ev.ident)
             elif isinstance(ev, Lost):
-                self.lost.append((ev.plan, ev.reason, ev.why))
+                self.fates.lost(ev.plan, ev.reason)
                 self.note(f"lost id {ev.plan.ident!r} (seq {ev.plan.entry.seq}): {ev.why}")
+                if self.on_lost is not None:
+                    self.on_lost(ev.plan, ev.reason, ev.why)
             elif isinstance(ev, RingFull):
                 self._full[:] = [f"{ev.why}; {ev.queued} plans not published"]
             elif isinstance(ev, Resent):

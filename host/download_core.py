@@ -259,6 +259,10 @@ class DownloadCore:
         """Plans submitted that have no fire-log record (nor a reported loss) yet."""
         return len(self.queue) + len(self._batch) + len(self.inflight)
 
+    def unresolved_idents(self) -> list[Any]:
+        plans = sorted(self.inflight.values(), key=lambda p: (p.entry.seq - self.fire_seen) & M32)
+        return [p.ident for p in plans + self._batch + list(self.queue)]
+
     def free(self) -> int:
         """Ring slots free as far as the host knows."""
         if self.write_index is None:

@@ -43,15 +43,18 @@ def test_serve_plans_downloads_and_reports_each_blow_over_tcp():
     assert "not valid JSON" in err and "published 4 plans; skipped 1 coal, 1 error" in err
 
 
-def test_serve_from_stdin_drains_the_fire_log_and_exits():
+def test_serve_from_stdin_drains_the_fire_log_and_exits_1_naming_what_did_not_fire():
     with emulator("s7://127.0.0.1:0?db=100") as em:
         bare = BareS7(em["url"])
         dets = detections(bare.get("encoder") - 10_000, lead_s=0.0)  # already past: late, logged
         proc = flexsort("serve", "--plc", em["url"], stdin="".join(json.dumps(d) + "\n" for d in dets))
-    assert proc.returncode == 0, proc.stderr
+    assert proc.returncode == 1, proc.stderr  # plans that did not fire as planned
     outcomes = [json.loads(line) for line in proc.stdout.splitlines()]
     assert len(outcomes) == 4 and all(o["outcome"] == "late" and o["flags"] == ["late", "not_fired"]
                                       for o in outcomes)
+    summary = [line for line in proc.stderr.splitlines() if "late: " in line]
+    assert len(summary) == 1 and "4 plans" in summary[0] and all(repr(o["id"]) in summary[0] for o in outcomes)
+    assert "Traceback" not in proc.stderr
 
 
 def test_serve_usage_errors():

@@ -12,14 +12,15 @@ from typing import Any, Callable
 
 from foundation.errors import UsageError
 from host.commands.args import add_config_args, config_from_args
-from host.commands.plc import URLS, note
+from host.commands.plc_common import URLS, CommandFailed, Session, action, plc_url
+from host.commands.plc_download import print_lost
 from foundation.config import Config
-from host.download import Downloader, DownloadError, PlanLines, record_json
+from host.download import Downloader, PlanLines, record_json
 from host.fusion.frame_io import CameraFeed, add_camera_args
 from host.line_feed import LineFeed, listen_address, stop_on_signals
 from host.plan_stream import LinePlanner
 from host.planner import Planner
-from host.transport import TransportError, UrlError, open_transport, parse_url
+from host.transport import open_transport
 from plc_logic.layout import Layout
 
 
@@ -95,13 +96,11 @@ class _Host:
                 self.on_encoder(self.dl.status["encoder"])
 
 
-def run(args: argparse.Namespace) -> int:
+@action("serve")
+def run(args: argparse.Namespace, session: Session) -> int:
     cfg = config_from_args(args)
     layout = Layout.from_config(cfg)
-    try:
-        url = parse_url(args.plc, cfg.plc.db_number)
-    except UrlError as e:
-        raise UsageError(f"serve: {e}") from None
+    url = plc_url(args.plc, cfg, "serve")
     cameras = args.nir is not None or args.frames is not None
     if cameras and (args.nir is None or args.frames is None):
         raise UsageError("serve: --nir and --frames go together (the two camera streams); "
@@ -110,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("serve: --listen takes fused detections; with --nir and --frames give each camera's "
                          "tcp://HOST:PORT there")
     listen = listen_address(args.listen, f"serve: --listen {args.listen!r}") if args.listen else None
-    say = note("serve")
+    say = session.say
     cams = fuser = None
     if cameras:
         from host.fusion.fuser import Fuser
@@ -120,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
         for line in cams.open(args.nir, args.frames, "serve"):
             say(line)
     feed = cams.feed if cams is not None else LineFeed()
-    dl = Downloader(open_transport(url, cfg.plc.db_number, cfg.plc.timeout_s), layout, cfg, note=say)
+    dl = session.downloader(Downloader(open_transport(url, cfg.plc.db_number, cfg.plc.timeout_s), layout, cfg,
+                                       note=say, on_lost=print_lost), every_plan_logged=True)
     host = _Host(cfg, dl, say)
     period = min(cfg.plc.poll_s, cfg.plc.heartbeat_s)
     try:
@@ -139,8 +139,7 @@ def run(args: argparse.Namespace) -> int:
                     try:
                         bound = feed.listen(*listen)
                     except OSError as e:
-                        say(f"cannot listen on {args.listen}: {e.strerror or e}")
-                        return 1
+                        raise CommandFailed(f"cannot listen on {args.listen}: {e.strerror or e}") from None
                     say(f"listening for detections on {bound[0]}:{bound[1]}")
                 else:
                     feed.add_stream(sys.stdin.buffer)
@@ -148,14 +147,11 @@ def run(args: argparse.Namespace) -> int:
                 for batch in feed.batches(host.service, period):
                     host.download(batch)
                     host.service()
-            if dl.inflight:
+            if dl.unresolved():
                 dl.wait_logged(args.drain, host.emit)
         say(f"published {host.planned} plans; {host.plan_lines.summary()}")
         if fuser is not None:
             say("fusion: " + json.dumps(fuser.stats.as_dict()))
-    except (DownloadError, TransportError) as e:
-        say(str(e))
-        return 1
     finally:
         feed.close()
         dl.close()

@@ -28,12 +28,12 @@ class ModbusTransport(Transport):
         self.close()
         u = self.url
         if u.scheme == "modbus+tcp":
-            client = ModbusTcpClient(u.host, port=u.port, timeout=self.timeout_s, retries=1,
+            client = ModbusTcpClient(u.host, port=u.port, timeout=self.timeout_s, retries=0,
                                      reconnect_delay=0, reconnect_delay_max=0)
         else:
             client = ModbusSerialClient(u.host, baudrate=int(u.get("baud")), parity=str(u.get("parity")),
                                         stopbits=int(u.get("stopbits")), bytesize=int(u.get("bytesize")),
-                                        timeout=self.timeout_s, retries=1, reconnect_delay=0,
+                                        timeout=self.timeout_s, retries=0, reconnect_delay=0,
                                         reconnect_delay_max=0)
         try:
             ok = client.connect()
