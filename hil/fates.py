@@ -10,6 +10,7 @@ import numpy as np
 
 from hil.faults import Ledger
 from hil.host import PlanLog
+from host.fates import outcome
 from plc_logic.codec import FireRecord
 from plc_logic.layout import FLAG
 
@@ -33,12 +34,8 @@ FATES = {
 
 
 def _failed(rec: FireRecord) -> str:
-    f = rec.flags
-    if f & FLAG["late"]:
-        return "late"
-    if f & FLAG["invalid"]:
-        return "rejected"
-    return "cancelled"
+    """The fate of a plan whose last record is a blow that never happened (host.fates' word)."""
+    return {"late": "late", "invalid": "rejected"}.get(outcome(rec), "cancelled")
 
 
 def fates(log: PlanLog, ledger: Ledger) -> tuple[np.ndarray, dict[int, tuple[FireRecord, int]], int]:
