@@ -79,6 +79,8 @@ class FBParams(NamedTuple):
     late_tolerance_pulses: int
     watchdog_us: int
     scan_us: int
+    sim_upulses_per_scan: int = 0  # the OpenPLC program's own encoder (plc.simulate_encoder): µpulses a scan
+
 
     @classmethod
     def from_config(cls, cfg: Config) -> "FBParams":
@@ -87,7 +89,8 @@ class FBParams(NamedTuple):
         return cls(max_duration_us=round(p.max_duration_s * 1e6),
                    late_tolerance_pulses=math.ceil((p.late_tolerance_s + p.scan_s) * pulses_per_s - 1e-9),
                    watchdog_us=round(p.watchdog_s * 1e6),
-                   scan_us=max(1, round(p.scan_s * 1e6)))
+                   scan_us=max(1, round(p.scan_s * 1e6)),
+                   sim_upulses_per_scan=round(p.scan_s * pulses_per_s * 1e6) if p.simulate_encoder else 0)
 
 
 class ValveEvent(NamedTuple):
@@ -202,7 +205,7 @@ class FunctionBlock:
             self._trip(image, touched)
         # 3. close
         if self._active and self._active[0][0] <= self._now_u:
-            due = []
+            due: list[int] = []
             while self._active and self._active[0][0] <= self._now_u:
                 due.append(heapq.heappop(self._active)[1])
             for slot in sorted(due):
@@ -212,10 +215,10 @@ class FunctionBlock:
             status |= self._take(image, (self._accepted - self.read_index) & M32)
         # 5. fire
         if self._pending and self._pending[0][0] <= self._enc_u:
-            due = []
+            fire = []
             while self._pending and self._pending[0][0] <= self._enc_u:
-                due.append(heapq.heappop(self._pending))
-            for fire_u, slot in sorted(due, key=lambda d: d[1]):
+                fire.append(heapq.heappop(self._pending))
+            for fire_u, slot in sorted(fire, key=lambda d: d[1]):
                 self._fire_phase(image, slot, self._enc_u - fire_u, touched)
         # 6. outputs and header
         events = self._outputs(image, touched) if touched else []

@@ -1,22 +1,26 @@
 """PLC sources from the layout: Siemens SCL (TIA Portal external source) and IEC 61131-3 ST.
 
-`python -m plc_logic.generate` rewrites the checked-in plc_logic/generated/ from config/line.toml;
-`flexsort plc export --lang scl|st --out DIR` writes them for any configuration.
+`python -m plc_logic.generate` rewrites the checked-in plc_logic/generated/ from config/line.toml
+(and the OpenPLC program from config/profiles/openplc.toml);
+`flexsort plc export --lang scl|st|openplc --out DIR` writes them for any configuration.
 """
 from __future__ import annotations
 
 import re
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from string import Template
+from typing import Any
 
+from foundation.errors import ConfigError
 from plc_logic import fb_template as T
 from plc_logic.function_block import FBParams
-from plc_logic.layout import (FIRE_RECORD, FLAG, MAGIC, PLAN_ENTRY, SLOT, STATUS_BIT, VERSION, Layout,
+from plc_logic.layout import (FIRE_RECORD, FLAG, MAGIC, PLAN_ENTRY, PLC, SLOT, STATUS_BIT, VERSION, Layout,
                               Struct, s7_size)
 
 GENERATED = Path(__file__).resolve().parent / "generated"
-FILES = {"scl": "flexsort.scl", "st": "flexsort.st"}
+FILES = {"scl": "flexsort.scl", "st": "flexsort.st", "openplc": "flexsort_openplc.st"}
 DB, FB, LOG = "FS_Data", "FS_Sorter", "FS_Log"
 UDT = {PLAN_ENTRY.name: "FS_PlanEntry", FIRE_RECORD.name: "FS_FireRecord", SLOT.name: "FS_Slot"}
 
@@ -54,17 +58,6 @@ class _Lang:
         self.arrays = {"ring": (layout.ring, PLAN_ENTRY), "log": (layout.fire_log, FIRE_RECORD),
                        "slot": (layout.pending_table, SLOT), "valves": (layout.valves, None)}
 
-    def resolve(self, name: str, index: str | None, member: str | None):
-        """(byte offset expression parts, S7 type, symbolic name) of a reference."""
-        if index is None:
-            f = self.layout.field(name)
-            return f.offset, None, 0, f.type, camel(name)
-        array, struct = self.arrays[name]
-        if struct is None:
-            return array.offset, index, array.stride, array.element, None
-        f = struct.field(member)
-        return array.offset + f.offset, index, array.stride, f.type, f"{camel(member)}"
-
     def translate(self, text: str) -> str:
         out = []
         for line in text.splitlines():
@@ -84,19 +77,29 @@ class _Lang:
     def locals(self, text: str) -> str:
         return text
 
+    def read(self, m: re.Match[str]) -> str:
+        raise NotImplementedError
+
+    def write(self, m: re.Match[str] | None, value: str) -> str:
+        raise NotImplementedError
+
+    def call(self, indent: str, args: str) -> str:
+        raise NotImplementedError
+
 
 class _SCL(_Lang):
-    def sym(self, m: re.Match) -> str:
+    def sym(self, m: re.Match[str] | None) -> str:
+        assert m is not None
         name, index, member = m.group(1), m.group(2), m.group(3)
         if index is None:
             return f'"{DB}".{camel(name)}'
         arr = {"ring": "Ring", "log": "FireLog", "slot": "PendingTable", "valves": "Valves"}[name]
         return f'"{DB}".{arr}[{index}]' + (f".{camel(member)}" if member else "")
 
-    def read(self, m: re.Match) -> str:
+    def read(self, m: re.Match[str]) -> str:
         return self.sym(m)
 
-    def write(self, m: re.Match, value: str) -> str:
+    def write(self, m: re.Match[str] | None, value: str) -> str:
         return f"{self.sym(m)} := {value};"
 
     def call(self, indent: str, args: str) -> str:
@@ -124,8 +127,9 @@ class _ST(_Lang):
     def locals(self, text: str) -> str:
         return re.sub(r"(?<![0-9])#(?=[A-Za-z_])", "", text)
 
-    def word(self, m: re.Match) -> tuple[str, str]:
+    def word(self, m: re.Match[str] | None) -> tuple[str, str]:
         """(register expression in named offsets, S7 type) of a reference."""
+        assert m is not None
         name, index, member = m.group(1), m.group(2), m.group(3)
         if index is None:
             return f"FS_{name.upper()}", self.layout.field(name).type
@@ -133,17 +137,19 @@ class _ST(_Lang):
         base, prefix = ST_ARRAY[name]
         w = f"{base} + {index} * {base}_STRIDE"
         if struct is None:
+            assert isinstance(array.element, str)
             return w, array.element
+        assert member is not None
         return f"{w} + {prefix}{member.upper()}", struct.field(member).type
 
-    def read(self, m: re.Match) -> str:
+    def read(self, m: re.Match[str]) -> str:
         w, t = self.word(m)
         if s7_size(t) == 2:
             return f"Regs[{w}]" if t == "WORD" else f"WORD_TO_{t}(Regs[{w}])"
         get = f"FS_DW(Regs[{w}], Regs[{w} + 1])"
         return get if t == "DWORD" else f"DWORD_TO_{t}({get})"
 
-    def write(self, m: re.Match, value: str) -> str:
+    def write(self, m: re.Match[str] | None, value: str) -> str:
         w, t = self.word(m)
         if s7_size(t) == 2:
             return f"Regs[{w}] := {value};" if t == "WORD" else f"Regs[{w}] := {t}_TO_WORD({value});"
@@ -155,7 +161,7 @@ class _ST(_Lang):
         return f"{indent}ok := {LOG}({args}, Regs := Regs);"
 
 
-def _decl(rows, indent: str = "    ", st: bool = False) -> str:
+def _decl(rows: Sequence[tuple[Any, ...]], indent: str = "    ", st: bool = False) -> str:
     lines = []
     for name, type_name, *rest in rows:
         doc = rest[0] if rest else ""
@@ -187,7 +193,8 @@ def _header_comment(layout: Layout, lang: str) -> str:
             "(plc.db_number) and keep it standard access (not optimized). Call \"FS_Sorter\" once per",
             "cycle (OB1 or a cyclic OB at plc.scan_s) with Encoder from the high-speed counter and NowUs",
             "from a microsecond clock; wire Valves[k] (bit j = port j of lane k) to the outputs.",
-            f'Keep "{DB}" retentive across a restart: it holds the pending table (README "Restart semantics").',
+            f'Keep "{DB}" retentive (it holds the pending table) and the instance of "{FB}" not: its first',
+            'scan after every start closes out what the table held (README "Restart semantics").',
         ]
     else:
         lines += [
@@ -213,11 +220,11 @@ def scl(layout: Layout, params: FBParams) -> str:
     lang = _SCL(layout)
     out = [_header_comment(layout, "scl")]
     for s in (PLAN_ENTRY, FIRE_RECORD, SLOT):
-        rows = [(camel(f.name), f.type, _scl_offset_note(f.offset, f.doc)) for f in s.fields]
+        members = [(camel(f.name), f.type, _scl_offset_note(f.offset, f.doc)) for f in s.fields]
         out.append(f'TYPE "{UDT[s.name]}"\nVERSION : 0.1\n   STRUCT\n'
-                   f'{_decl(rows, "      ")}\n   END_STRUCT;\n\nEND_TYPE\n\n')
+                   f'{_decl(members, "      ")}\n   END_STRUCT;\n\nEND_TYPE\n\n')
     ident = layout.identity()
-    rows = []
+    rows: list[tuple[str, str, str] | tuple[str, str, str, str | None]] = []
     for f in layout.header:
         v = ident.get(f.name)
         init = None if v is None else (f"16#{v:08X}" if f.type == "DWORD" else str(v))
@@ -301,15 +308,73 @@ def st(layout: Layout, params: FBParams) -> str:
     return "".join(out)
 
 
-LANGS = {"scl": scl, "st": st}
+OPENPLC_WORDS = 1024  # %MW0..%MW1023, holding registers 1024..2047
+OPENPLC_PROFILE = Path(__file__).resolve().parents[1] / "config" / "profiles" / "openplc.toml"
+
+
+def _time_literal(us: int) -> str:
+    """An edition-2 TIME literal (T#1ms, T#0.5ms): no `us` unit."""
+    return f"T#{us / 1000:g}ms"
+
+
+def openplc(layout: Layout, params: FBParams) -> str:
+    """A whole OpenPLC v3 program: the ST library, a PROGRAM whose located words %MW0.. are the
+    data block (copied into the FB's register array and the PLC-owned words back each scan),
+    the encoder from %IW0 (high) / %IW1 (low) or simulated, lane k's valve word on %QW(2k)
+    (high) / %QW(2k+1) (low), and the CONFIGURATION Config0 / RESOURCE Res0 / TASK at plc.scan_s."""
+    nregs = (layout.size + 1) // 2
+    if nregs > OPENPLC_WORDS:
+        raise ConfigError(f"plc.ring_capacity: the data block is {nregs} registers, more than OpenPLC's "
+                          f"{OPENPLC_WORDS} %MW words: use --config config/profiles/openplc.toml or lower "
+                          "plc.ring_capacity, plc.fire_log_capacity, plc.pending_capacity")
+    sim = params.sim_upulses_per_scan
+    if sim >= 2 ** 32 - 10 ** 6:
+        raise ConfigError("plc.simulate_encoder: more than 4000 pulses a scan cannot be simulated")
+    plc_words = [w for a, b in layout.owned_ranges(PLC) for w in range(a // 2, (b + 1) // 2)]
+    lines = [f"(* OpenPLC v3 program (README \"OpenPLC\"): the data block is %MW0..%MW{nregs - 1} = holding",
+             f"   registers 1024..{1023 + nregs}; point the host at modbus+tcp://HOST:502?base=1024. *)",
+             "PROGRAM flexsort_main",
+             "VAR (* the data block, one located word each (matiec takes no located arrays) *)"]
+    lines += [f"    Mw{k} AT %MW{k} : WORD;" for k in range(nregs)]
+    lines += ["END_VAR", "VAR (* the belt encoder, a 32-bit count in two input words *)",
+              "    EncoderHi AT %IW0 : WORD;", "    EncoderLo AT %IW1 : WORD;", "END_VAR",
+              "VAR (* lane k's valve word: %QW(2k) ports 16..31, %QW(2k+1) ports 0..15 *)"]
+    for k in range(layout.lanes):
+        lines += [f"    Valves{k}Hi AT %QW{2 * k} : WORD;", f"    Valves{k}Lo AT %QW{2 * k + 1} : WORD;"]
+    lines += ["END_VAR", "VAR",
+              f"    Img : {ST_REGS};", f"    Sorter : {FB};",
+              "    Clock : UDINT; (* us: the task interval counted every scan (OpenPLC's own clock) *)",
+              "    Count : UDINT; (* simulated encoder count *)",
+              "    Micro : UDINT; (* simulated encoder: micro-pulses not yet counted *)",
+              "    Encoder : DINT;", "    V : DWORD;", "END_VAR",
+              f"Clock := Clock + {params.scan_us};"]
+    if sim:
+        lines += [f"(* plc.simulate_encoder: belt.speed_mps * encoder.pulses_per_m = {sim} micro-pulses a scan *)",
+                  f"Micro := Micro + {sim};", "Count := Count + Micro / 1000000;", "Micro := Micro MOD 1000000;",
+                  "Encoder := UDINT_TO_DINT(Count);"]
+    else:
+        lines += ["Encoder := DWORD_TO_DINT(FS_DW(EncoderHi, EncoderLo));"]
+    lines += [f"Img[{k}] := Mw{k};" for k in range(nregs)]
+    lines += ["Sorter(Encoder := Encoder, NowUs := Clock, Regs := Img);"]
+    lines += [f"Mw{k} := Img[{k}];" for k in plc_words]
+    for k in range(layout.lanes):
+        lines += [f"V := Sorter.Valves[{k}];", f"Valves{k}Hi := DWORD_TO_WORD(SHR(V, 16));",
+                  f"Valves{k}Lo := DWORD_TO_WORD(V AND 16#FFFF);"]
+    lines += ["END_PROGRAM", "", "CONFIGURATION Config0", "    RESOURCE Res0 ON PLC",
+              f"        TASK task0(INTERVAL := {_time_literal(params.scan_us)}, PRIORITY := 0);",
+              "        PROGRAM instance0 WITH task0 : flexsort_main;", "    END_RESOURCE", "END_CONFIGURATION", ""]
+    return st(layout, params) + "\n" + "\n".join(lines)
+
+
+LANGS = {"scl": scl, "st": st, "openplc": openplc}
 
 
 def sources(layout: Layout, params: FBParams) -> dict[str, str]:
-    """File name → text of every generated source."""
-    return {FILES[lang]: fn(layout, params) for lang, fn in LANGS.items()}
+    """File name → text of the generated SCL and ST of one configuration."""
+    return {FILES[lang]: LANGS[lang](layout, params) for lang in ("scl", "st")}
 
 
-def write(out_dir: Path, layout: Layout, params: FBParams, langs=("scl", "st")) -> list[Path]:
+def write(out_dir: Path, layout: Layout, params: FBParams, langs: tuple[str, ...] = ("scl", "st")) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for lang in langs:
@@ -323,7 +388,10 @@ def main() -> int:
     from foundation.config import load_config
 
     cfg = load_config()
-    for path in write(GENERATED, Layout.from_config(cfg), FBParams.from_config(cfg)):
+    paths = write(GENERATED, Layout.from_config(cfg), FBParams.from_config(cfg))
+    cfg = load_config(OPENPLC_PROFILE)
+    paths += write(GENERATED, Layout.from_config(cfg), FBParams.from_config(cfg), ("openplc",))
+    for path in paths:
         print(path, file=sys.stderr)
     return 0
 

@@ -2,11 +2,13 @@
 and how the host talks to the PLC."""
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from foundation.errors import ConfigError
 from foundation.config import Config, key, positive, section, validator
 
 
-def _between(lo: int, hi: int):
+def _between(lo: int, hi: int) -> Callable[[int], str | None]:
     def check(v: int) -> str | None:
         return None if lo <= v <= hi else f"must be within [{lo}, {hi}]"
 
@@ -30,6 +32,7 @@ class Plc:
     reconnect_timeout_s: float = key(5.0, "the host retries a lost PLC connection this long before it gives up (s)", positive)
     timeout_s: float = key(1.0, "timeout of one protocol request (s)", positive)
     poll_s: float = key(0.01, "fire-log polling period of `plc download --wait` and `serve` (s)", positive)
+    simulate_encoder: bool = key(False, "the program of `plc export --lang openplc` advances its own encoder at belt.speed_mps·encoder.pulses_per_m from its clock instead of reading %IW0/%IW1 (running without hardware)")
 
 
 @validator

@@ -15,7 +15,8 @@ def add(psub: argparse._SubParsersAction) -> None:
                    description="Write the PLC sources made from the layout of this configuration: "
                                "flexsort.scl (TIA Portal external source) and/or flexsort.st (IEC 61131-3).",
                    epilog="example: flexsort plc export --lang scl --out plc_src/")
-    p.add_argument("--lang", choices=("scl", "st", "all"), default="all", help="which source (default: all)")
+    p.add_argument("--lang", choices=("scl", "st", "openplc", "all"), default="all",
+                   help="which source (default: all = scl and st; openplc: a whole OpenPLC v3 program)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created when missing)")
 
 
