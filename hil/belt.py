@@ -16,8 +16,10 @@ reader of the count, the PLC and the cameras' stamps, sees it; the belt itself d
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from foundation.config import Config
 
@@ -54,21 +56,21 @@ class Belt:
         self._plain = not stops and not jumps
 
     # -- belt time: real time less the time the belt stood still ------------------------------
-    def tau(self, t_us):
+    def tau(self, t_us: ArrayLike) -> np.ndarray:
         """Belt time τ(t) (µs, float or array): t less the stopped time before t."""
         if not self.stops:
             return np.asarray(t_us, dtype=float)
         t = np.asarray(t_us, dtype=float)
         return t - np.sum(np.clip(t[..., None] - self._stop_a, 0.0, self._stop_len), axis=-1)
 
-    def untau(self, u_us):
+    def untau(self, u_us: ArrayLike) -> np.ndarray:
         """The earliest t (µs, float) with τ(t) = u: a stop's start, not its end."""
         if not self.stops:
             return np.asarray(u_us, dtype=float)
         u = np.asarray(u_us, dtype=float)
         return u + np.sum(self._stop_len * (u[..., None] > self._stop_tau), axis=-1)
 
-    def offset(self, t_us):
+    def offset(self, t_us: ArrayLike) -> Any:
         """Pulses added to the count by the encoder jumps at or before t (int or array)."""
         if not self.jumps:
             return np.zeros(np.shape(t_us), dtype=np.int64) if np.ndim(t_us) else 0
@@ -77,12 +79,12 @@ class Belt:
         return out if np.ndim(t_us) else int(out)
 
     # -- travel and speed (scalars or arrays of µs) -----------------------------------------
-    def travel_m(self, t_us):
+    def travel_m(self, t_us: ArrayLike) -> np.ndarray:
         """Belt travel X(t) since t = 0 (m)."""
         t = self.tau(t_us) / US
         return self.V * t + (self.V * self.A / self.w) * np.sin(self.w * t)
 
-    def speed_mps(self, t_us):
+    def speed_mps(self, t_us: ArrayLike) -> np.ndarray:
         t = self.tau(t_us) / US
         v = self.V * (1.0 + self.A * np.cos(self.w * t))
         if self.stops:
@@ -91,7 +93,7 @@ class Belt:
                                 axis=-1), 0.0, v)
         return v
 
-    def time_at_travel(self, x_m):
+    def time_at_travel(self, x_m: ArrayLike) -> np.ndarray:
         """t (µs, float) at which the belt has travelled x_m (Newton on the closed form)."""
         x = np.asarray(x_m, dtype=float)
         t = x / self.V

@@ -138,7 +138,7 @@ class SoftPlc:
         """The PLC goes off now (its outputs drop; the writes that reached it are in the block)
         and scans again from `on_us` with a new function block instance, on the retained data
         block or on a fresh one (README "Restart semantics")."""
-        now = self.env.now
+        now = int(self.env.now)
         closing = [ValveEvent(lane, 0, mask, 0) for lane, mask in enumerate(self.fb.outputs) if mask]
         if closing:
             self.valves.switch(now, closing)
@@ -181,7 +181,7 @@ class SoftPlc:
         host writes that reached the data block since (they wait in the inbox for the next scan)."""
         out = bytearray(self.image[offset:offset + size])
         now = self.env.now
-        self._live_fields(out, offset, now)
+        self._live_fields(out, offset, int(now))
         for at, off, data in self.inbox:
             if at > now:
                 break
