@@ -164,7 +164,7 @@ def test_valve_stuck_closed_ejects_none_of_its_lane_open_blows_all_the_time(base
 def test_encoder_jump_skips_what_it_passed_as_late(base):
     at, jump = while_pending(base), 20000
     r = faults_run(f'{{kind = "encoder_jump", at_s = {at}, pulses = {jump}}}')
-    count_before = r.belt.count(round(at * US) - 1) - 0  # the count just before the jump
+    count_before = r.belt.count(round(at * US) - 1)  # the count just before the jump
     late_tol = 1 + r.cfg.plc.late_tolerance_s * r.cfg.belt.speed_mps * r.cfg.encoder.pulses_per_m
     passed = [i for i in np.flatnonzero(r.plans.published_us >= 0)
               if r.plans.published_us[i] < at * US and 0 < r.plans.fire_pulse[i] - count_before < jump - late_tol]
