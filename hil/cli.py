@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import sys
@@ -61,14 +60,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     cmp_.set_defaults(func=_compare)
 
     tr = hsub.add_parser("trials", help="emulate the paper's Table 3 trials for `flexsort calibrate`",
-                         description="Blow single gangue at belt speeds 1.0-1.6 m/s, three postures and "
-                                     "three sizes on the emulated rig and write theory and 'measured' distances "
-                                     "before and after the blow (columns theory_x0_m, theory_xq_m, "
-                                     "actual_x0_m, actual_xq_m, actual_x_m) for `flexsort calibrate`.",
-                         epilog="example: flexsort hil trials paper --out trials.csv && flexsort calibrate trials.csv")
+                         description="Blow single gangue at the given belt speeds (default the paper's 1.0, 1.2, "
+                                     "1.4, 1.6 m/s), three postures and three sizes on the emulated rig, planned with "
+                                     "the scenario's own coefficients, and write theory and 'measured' distances before "
+                                     "and after the blow (columns speed_mps, theory_x0_m, theory_xq_m, actual_x0_m, "
+                                     "actual_xq_m, actual_x_m) for `flexsort calibrate`: trials at one speed give "
+                                     "k1, k2, b1, at several a [[model.compensation]] table.",
+                         epilog="examples: flexsort hil trials paper --out trials.csv && flexsort calibrate trials.csv\n"
+                                "          flexsort hil trials my-line.toml --speed 2.2 --out t.csv && "
+                                "flexsort calibrate t.csv --write my-line.toml",
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
     tr.add_argument("scenario", nargs="?", metavar="SCENARIO", help=scenario_help)
     add_config_args(tr)
     tr.add_argument("--out", metavar="TRIALS.csv", required=True, help="CSV to write ('-': stdout)")
+    tr.add_argument("--speed", type=_speed, action="append", metavar="V",
+                    help="belt speed of the trials in m/s (repeat for several; default 1.0 1.2 1.4 1.6)")
     tr.add_argument("--per-cell", type=int, default=3, metavar="N",
                     help="trials per belt speed × posture × size (default 3)")
     tr.set_defaults(func=_trials)
@@ -174,23 +180,33 @@ def _num(v, nd: int = 4) -> str:
     return "-" if v is None else f"{v:.{nd}f}"
 
 
+def _speed(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a belt speed > 0 m/s (got {text!r})")
+    return v
+
+
 def _trials(args: argparse.Namespace) -> int:
-    from hil.trials import trials, write_csv
+    from hil.trials import SPEEDS, trials, write_csv
 
     if args.per_cell < 1:
         raise UsageError("hil trials: --per-cell must be >= 1")
     cfg, _ = scenario_config(args)
-    rows = trials(cfg, args.per_cell)
+    speeds = tuple(dict.fromkeys(args.speed)) if args.speed else SPEEDS
+    rows = trials(cfg, args.per_cell, speeds)
+    if not rows:
+        raise UsageError("hil trials: no trial reached a measurement (the jet reached no piece): "
+                         "check the target and the mounting")
     if args.out == "-":
-        from hil.trials import COLUMNS
-
-        w = csv.DictWriter(sys.stdout, fieldnames=COLUMNS)
-        w.writeheader()
-        w.writerows(rows)
+        write_csv(rows, sys.stdout)
         return 0
     try:
         write_csv(rows, Path(args.out))
     except OSError as e:
         raise UsageError(f"hil trials: cannot write {args.out}: {e.strerror or e}") from None
-    print(f"{len(rows)} trials -> {args.out}", file=sys.stderr)
+    print(f"{len(rows)} trials at {', '.join(f'{v:g}' for v in speeds)} m/s -> {args.out}", file=sys.stderr)
     return 0

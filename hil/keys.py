@@ -83,10 +83,12 @@ KEYS: list[Key] = [
     Key("plant", "row_pitch_m", float, 0.022, "spacing of the nozzle rows, across the jet axis (m)", positive),
     Key("plant", "col_pitch_m", float, 0.025, "spacing of the nozzle columns across the lane; column (grid_cols-1)//2, the first the planner fills, sits on the lane's centre line (m)", positive),
     Key("plant", "array_offset_m", float, 0.015, "the rows' centre sits this far above the aim point, across the jet (m)", None),
-    Key("plant", "aim_height_m", float, 0.05, "the array is aimed where a piece of this height crosses the blow level (m)", non_negative),
+    Key("plant", "nozzle_x_m", float, 0.3463, "the real mounting: the nozzle array's aim point (on its jet axis, jet_standoff_m from the nozzle face), horizontal distance downstream of the discharge edge (m); the default is where the paper rig's geometry puts it at 1.4 m/s (a 50 mm piece's centre crossing the blow level); the planner's geometry keys are only its estimate", None),
+    Key("plant", "nozzle_z_m", float, -0.2750, "the real mounting: height of the aim point from the belt's top surface, negative below (m)", None),
+    Key("plant", "angle_error_deg", float, 0.0, "the real jet angle minus the angle the line sets (eq. (4) or nozzles.angle_deg) (deg)", None),
     Key("plant", "spin_sigma", float, 0.4, "a push off a piece's centre spins it: relative spread (1 sigma) of the force at full eccentricity", non_negative),
-    Key("plant", "valve_rise_s", float, 0.0015, "the jet's force rises linearly over this time after the valve opens (s)", non_negative),
-    Key("plant", "valve_fall_s", float, 0.002, "the jet's force falls linearly over this time after the valve closes (s)", non_negative),
+    Key("plant", "valve_rise_s", float, 0.0015, "the jet's force rises linearly over this time from the moment the air is on at the nozzle (s)", non_negative),
+    Key("plant", "valve_fall_s", float, 0.002, "the jet's force falls linearly over this time, ending when the air is off (within valves.close_latency_s: coil off → air off) (s)", non_negative),
     Key("plant", "belt_speed_factor", float, 1.0, "real belt speed / belt.speed_mps (drive and roller wear)", positive),
     Key("plant", "belt_ripple", float, 0.005, "amplitude of the belt's speed ripple, relative", _below_one),
     Key("plant", "belt_ripple_hz", float, 1.7, "frequency of the belt's speed ripple (Hz)", positive),
@@ -122,5 +124,8 @@ def check_hil(cfg: Config) -> None:
         raise ConfigError(f"bins.gangue_max_m: must exceed bins.gangue_min_m ({b.gangue_min_m} m) (got {b.gangue_max_m})")
     if cfg.sim.scan_phase_s >= cfg.plc.scan_s:
         raise ConfigError(f"sim.scan_phase_s: must be below plc.scan_s ({cfg.plc.scan_s} s) (got {cfg.sim.scan_phase_s})")
+    if cfg.plant.valve_fall_s > cfg.valves.close_latency_s:
+        raise ConfigError(f"plant.valve_fall_s: the jet's fall ends when the air is off and must lie within the close "
+                          f"(valves.close_latency_s = {cfg.valves.close_latency_s} s) (got {cfg.plant.valve_fall_s})")
     if cfg.host.fixed_ports > cfg.nozzles.max_ports:
         raise ConfigError(f"host.fixed_ports: must be <= nozzles.max_ports ({cfg.nozzles.max_ports}) (got {cfg.host.fixed_ports})")

@@ -1,6 +1,6 @@
 """The plant as an FMU (`plant.model = fmu`): each piece's flight stepped through an FMI 2.0
 co-simulation FMU (hil.fmu_load; fmpy's FMU2Slave), its input the jet force of the native plant's
-nozzle array (`hil.plant.jets` / `jet_force`: the same geometry, efficiency, decay, share, ramp, spin).
+nozzle array (`hil.plant_jets.jets` / `jet_force`: the same geometry, efficiency, decay, share, ramp, spin).
 
 Up to POOL pieces fly at once, one FMU instance each (one when the FMU may be instantiated only once
 per process; a landed piece's instance is reset for the next). Per round the jet force on every piece
@@ -17,11 +17,10 @@ import numpy as np
 from fmpy.fmi1 import FMICallException
 
 from hil.fmu_load import INPUTS, OUTPUTS, PARAMETERS, load
-from hil.plant import Array, Flight, drag_factor, jet_force, jets, landed_x
+from hil.plant_jets import G, Array, Flight, axis_crossing, drag_factor, jet_force, jets, landed_x
 from hil.valves import Blows
 from foundation.errors import UsageError
 from host.config import Config
-from host.model import G
 
 POOL = 256  # pieces in the air at once (numpy rounds over this many)
 GUARD_S = 10.0  # nothing flies this long: a piece blown upward forever lands where it is
@@ -67,6 +66,7 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
     landing = np.full(n, np.nan)
     dvx, dvz = np.zeros(n), np.zeros(n)
     jet_x = np.full(n, np.nan)
+    axis_x = np.full(n, np.nan)
     traced = {int(i): ([], [], []) for i in trace if 0 <= i < n}
     nxt = 0
 
@@ -121,6 +121,9 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
                 jet_x[ia[first]] = x0[act][first]
             xn, zn = out_np[live, 0], out_np[live, 1]
             t_new = t + dt
+            open_axis = np.isnan(axis_x[pc])
+            if open_axis.any():
+                axis_x[pc[open_axis]] = axis_crossing(arr, x0[open_axis], z0[open_axis], xn[open_axis], zn[open_axis])
             down = zn <= z_land[pc]
             landing[pc[down]] = landed_x(x0[down], z0[down], xn[down], zn[down], z_land[pc[down]])
             stuck = ~down & (t_new > GUARD_S)
@@ -135,4 +138,4 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
     except FMICallException as e:
         raise UsageError(fmu.failed(e)) from None
     paths = {i: tuple(np.array(v) for v in tr) for i, tr in traced.items()}
-    return Flight(landing, np.hypot(dvx, dvz), jet_x, jt.counts, paths)
+    return Flight(landing, np.hypot(dvx, dvz), jet_x, jt.counts, paths, axis_x)

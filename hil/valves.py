@@ -3,7 +3,10 @@
 A port whose coil switches on at a scan blows from `valves.open_latency_s` later, until
 `valves.close_latency_s` after its coil switches off; every switching of a lane in a scan draws its
 latency within ± `valves.jitter_s` (uniform). The result is a list of blows: air on/off instants
-and the ports that blew together, for the plant, plus the air drawn (normal litres).
+and the ports that blew together, for the plant, plus the air drawn (normal litres): choked flow
+through each open port's bore with discharge coefficient DISCHARGE_COEFFICIENT = 0.8 at the blow's
+drooped supply pressure, from air on to air off (the whole time the air flows; the jet's fall
+lies within the close).
 """
 from __future__ import annotations
 
@@ -19,11 +22,11 @@ from plc_logic.function_block import ValveEvent
 # choked flow of air through a nozzle: ṁ = Cd·A·p0·sqrt(γ/(R·T))·(2/(γ+1))^((γ+1)/(2(γ−1)))
 _GAMMA, _R_AIR, _T_SUPPLY, _P_ATM, _RHO_NORMAL = 1.4, 287.05, 293.15, 101325.0, 1.2922
 _CHOKE = math.sqrt(_GAMMA / (_R_AIR * _T_SUPPLY)) * (2 / (_GAMMA + 1)) ** ((_GAMMA + 1) / (2 * (_GAMMA - 1)))
-DISCHARGE_COEFFICIENT = 0.8
+DISCHARGE_COEFFICIENT = 0.8  # of a short sharp-edged nozzle bore (ISO 6358-like flow tests give 0.6-0.85)
 
 
-def normal_litres_per_port_s(cfg: Config, pressure_pa: float) -> float:
-    """Air one open port draws at gauge supply pressure `pressure_pa` (NL/s)."""
+def normal_litres_per_port_s(cfg: Config, pressure_pa):
+    """Air one open port draws at gauge supply pressure `pressure_pa` (NL/s; scalar or array)."""
     area = math.pi * cfg.nozzles.bore_m ** 2 / 4
     mdot = DISCHARGE_COEFFICIENT * area * (pressure_pa + _P_ATM) * _CHOKE
     return mdot / _RHO_NORMAL * 1000.0
@@ -52,12 +55,11 @@ class ValveBank:
         self.supply_pa = v.supply_pressure_pa if v.supply_pressure_pa is not None else cfg.nozzles.pressure_pa
         self.droop = v.pressure_droop
         self.ports = cfg.nozzles.grid_rows * cfg.nozzles.grid_cols
-        self.nl_per_port_s = normal_litres_per_port_s(cfg, self.supply_pa)
+        self.cfg = cfg
         self._open_since: list[dict[int, int]] = [dict() for _ in range(cfg.belt.lanes)]
         self.air_on: dict[tuple[int, int], int] = {}  # (lane, scan µs) -> air-on instant of ports opened then
         self.air_off: dict[tuple[int, int], int] = {}
         self._segments: list[tuple[int, int, int, int]] = []  # lane, port, on, off
-        self.port_us = 0
 
     def _latency(self, base: float) -> int:
         j = self.jitter_us * (2.0 * self.rng.random() - 1.0) if self.jitter_us else 0.0
@@ -78,7 +80,6 @@ class ValveBank:
                     t_on = since.pop(port)
                     if t_off > t_on:
                         self._segments.append((lane, port, t_on, t_off))
-                        self.port_us += t_off - t_on
                     bits ^= low
             if ev.on:
                 t_on = scan_us + self._latency(self.open_us)
@@ -90,10 +91,15 @@ class ValveBank:
                     bits ^= low
 
     def air_nl(self) -> float:
-        return self.port_us / US * self.nl_per_port_s
+        """Air drawn by every blow: its ports × its air-on time × the flow at its drooped pressure."""
+        b = self.blows()
+        n_open = np.array([bin(m).count("1") for m in b.mask.tolist()], dtype=float)
+        flow = normal_litres_per_port_s(self.cfg, b.pressure_pa)
+        return float(np.sum(n_open * (b.off_us - b.on_us) / US * flow))
 
     def blows(self) -> Blows:
-        """Ports that blew over the same interval, grouped into one blow each."""
+        """Ports that blew over the same interval, grouped into one blow each, at the supply
+        pressure drooped by its open ports."""
         groups: dict[tuple[int, int, int], int] = {}
         for lane, port, on, off in self._segments:
             key = (lane, on, off)

@@ -1,11 +1,14 @@
 """Fitting the model's empirical coefficients from measurements.
 
 - eqs. (29)-(31): k1, k2, b1 of the compensated distance x_r = k1·x0 + k2·x_q + b1 (eq. 28)
-  from trials (theoretical and actual throws before/after the blow, actual total distance);
+  from trials (theoretical and actual throws before/after the blow, actual total distance), one
+  set per belt speed when the trials hold a `speed_mps` column with several speeds (the table
+  `[[model.compensation]]` of `host.compensation`);
 - eq. (4): the blow-angle line θ = base + slope·(v0 − 1) by least squares from (speed, angle).
 
 Bad CSVs raise `CalibrationError` with one line naming the file, line and column. `write_section`
-puts values into one `[section]` of a TOML file and leaves everything else in it as it was.
+puts values into one `[section]` of a TOML file and `write_table` an array of tables
+`[[section.name]]`, each leaving everything else in it as it was.
 """
 from __future__ import annotations
 
@@ -88,6 +91,40 @@ def fit_trials(path: str | Path) -> dict[str, float]:
                             c["actual_xq_m"], c["actual_x_m"])
 
 
+SPEED_COLUMN = "speed_mps"
+
+
+def _header(path: str | Path) -> list[str]:
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            for row in csv.reader(f):
+                if any(c.strip() for c in row):
+                    return [c.strip() for c in row]
+    except (OSError, UnicodeDecodeError, csv.Error):
+        pass  # read_columns names the problem
+    return []
+
+
+def fit_trials_per_speed(path: str | Path, pooled: bool = False) -> dict[str, object]:
+    """From a trials CSV: {"k1", "k2", "b1"} when its trials are at one belt speed (or it has no
+    `speed_mps` column, or `pooled`: one fit over all, as the paper's eqs. 29-31), else
+    {"compensation": [{"speed_mps", "k1", "k2", "b1"}, ...]} with one fit per speed, in
+    increasing speed."""
+    with_speed = SPEED_COLUMN in _header(path) and not pooled
+    cols = TRIAL_COLUMNS + ((SPEED_COLUMN,) if with_speed else ())
+    c = read_columns(path, cols, positive=("theory_x0_m", "theory_xq_m") + ((SPEED_COLUMN,) if with_speed else ()))
+    speeds = np.unique(c[SPEED_COLUMN]) if with_speed else np.zeros(1)
+    fits = []
+    for v in speeds:
+        sel = c[SPEED_COLUMN] == v if with_speed else np.ones(len(c["theory_x0_m"]), dtype=bool)
+        fit = fit_compensation(c["theory_x0_m"][sel], c["theory_xq_m"][sel], c["actual_x0_m"][sel],
+                               c["actual_xq_m"][sel], c["actual_x_m"][sel])
+        fits.append({SPEED_COLUMN: float(v), **fit})
+    if len(fits) == 1:
+        return {k: fits[0][k] for k in ("k1", "k2", "b1")}
+    return {"compensation": fits}
+
+
 def fit_angle_line(speed: np.ndarray, angle: np.ndarray) -> dict[str, float]:
     """Eq. (4)'s coefficients by least squares: θ ≈ base + slope·(v0 − 1)."""
     if len(np.unique(speed)) < 2:
@@ -112,11 +149,13 @@ _HEADER = re.compile(r"^\s*\[\s*([^\[\]]+?)\s*\]\s*(#.*)?$")
 _KEY_LINE = re.compile(r"^\s*[A-Za-z0-9_\-]+\s*=")
 
 
-def _format(value: float) -> str:
-    return repr(float(value))
+def _format(value: object) -> str:
+    if isinstance(value, (list, tuple)) and not value:
+        return "[]"
+    return repr(float(value))  # type: ignore[arg-type]
 
 
-def update_section(text: str, section: str, values: dict[str, float]) -> str:
+def update_section(text: str, section: str, values: dict[str, object]) -> str:
     """`text` (TOML) with `section.key = value` set for every item of `values`: an existing
     `key = ...` line in `[section]` keeps its place and trailing comment; missing keys go after
     the section's last key; a missing section is appended. Everything else is left as it was."""
@@ -146,12 +185,76 @@ def update_section(text: str, section: str, values: dict[str, float]) -> str:
     return "".join(lines)
 
 
-def write_section(path: str | Path, section: str, values: dict[str, float],
-                  check: Callable[[Path], None] | None = None) -> None:
+def remove_table(text: str, section: str, name: str) -> str:
+    """`text` without its `[[section.name]]` blocks and without a one-line `name = ...` in
+    `[section]`."""
+    out: list[str] = []
+    current: str | None = None
+    for line in text.splitlines(keepends=True):
+        head = re.match(r"^\s*\[\[\s*([^\[\]]+?)\s*\]\]\s*(#.*)?$", line)
+        if head:
+            current = "[[" + head.group(1) + "]]"
+        elif (m := _HEADER.match(line)):
+            current = m.group(1)
+        if current == f"[[{section}.{name}]]":
+            continue
+        if current == section and re.match(rf"^\s*{re.escape(name)}\s*=", line):
+            continue
+        out.append(line)
+    return "".join(out)
+
+
+def update_table(text: str, section: str, name: str, rows: list[dict[str, float]]) -> str:
+    """`text` with `[[section.name]]` replaced by `rows` (appended at the end)."""
+    text = remove_table(text, section, name).rstrip("\n")
+    blocks = "".join(f"\n[[{section}.{name}]]\n" + "".join(f"{k} = {_format(v)}\n" for k, v in r.items())
+                     for r in rows)
+    return (text + "\n" if text else "") + blocks
+
+
+def write_table(path: str | Path, section: str, name: str, rows: list[dict[str, float]],
+                check: Callable[[Path], None] | None = None) -> None:
+    """Put `rows` as the array of tables `[[section.name]]` of the TOML file `path` (created when
+    missing), replacing the old one and keeping the rest; checked as `write_section` does."""
+    def edit(old: str) -> str:
+        new = update_table(old, section, name, rows)
+        try:
+            parsed = tomllib.loads(new).get(section, {}).get(name)
+        except tomllib.TOMLDecodeError:
+            parsed = None
+        if parsed != [{k: float(v) for k, v in r.items()} for r in rows]:
+            raise CalibrationError(f"{path}: cannot write [[{section}.{name}]]: [{section}] is written in a form "
+                                   "this command does not edit (dotted keys or an inline table?)")
+        return new
+
+    _rewrite(Path(path), edit, check)
+
+
+def write_section(path: str | Path, section: str, values: dict[str, object],
+                  check: Callable[[Path], None] | None = None, drop_table: str | None = None) -> None:
     """Put `values` into `[section]` of the TOML file `path` (created when missing), keeping the
-    rest of it. The new file must parse to exactly these values and pass `check(path_of_new_file)`
-    (e.g. loading it as a configuration) before it replaces the old one."""
-    path = Path(path)
+    rest of it (`drop_table`: also remove that `[[section.drop_table]]`). The new file must parse
+    to exactly these values and pass `check(path_of_new_file)` (e.g. loading it as a
+    configuration) before it replaces the old one."""
+    def edit(old: str) -> str:
+        if drop_table:
+            old = remove_table(old, section, drop_table)
+        new = update_section(old, section, values)
+        try:
+            parsed = tomllib.loads(new).get(section, {})
+        except tomllib.TOMLDecodeError:
+            parsed = {}
+        want = {k: (list(v) if isinstance(v, (list, tuple)) else float(v)) for k, v in values.items()}  # type: ignore[arg-type]
+        if not isinstance(parsed, dict) or any(parsed.get(k) != v for k, v in want.items()):
+            raise CalibrationError(f"{path}: cannot update [{section}]: its keys are written in a form "
+                                   "this command does not edit (dotted keys or an inline table?)")
+        return new
+
+    _rewrite(Path(path), edit, check)
+
+
+def _rewrite(path: Path, edit: Callable[[str], str], check: Callable[[Path], None] | None) -> None:
+    """Replace the TOML file `path` by edit(its text), atomically, once `check` passes on the new one."""
     try:
         old = path.read_text(encoding="utf-8") if path.exists() else ""
     except (OSError, UnicodeDecodeError) as e:
@@ -160,14 +263,7 @@ def write_section(path: str | Path, section: str, values: dict[str, float],
         tomllib.loads(old)
     except tomllib.TOMLDecodeError as e:
         raise CalibrationError(f"{path}: not valid TOML: {e}") from None
-    new = update_section(old, section, values)
-    try:
-        parsed = tomllib.loads(new).get(section, {})
-    except tomllib.TOMLDecodeError:
-        parsed = {}
-    if not isinstance(parsed, dict) or any(parsed.get(k) != float(v) for k, v in values.items()):
-        raise CalibrationError(f"{path}: cannot update [{section}]: its keys are written in a form "
-                               "this command does not edit (dotted keys or an inline table?)")
+    new = edit(old)
     directory = path.resolve().parent
     try:
         fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".toml")

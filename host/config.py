@@ -15,6 +15,7 @@ from types import SimpleNamespace
 from typing import Any, Callable, Iterable
 
 from foundation.errors import ConfigError
+from host.compensation import parse_table
 
 REPO_CONFIG = Path(__file__).resolve().parents[1] / "config"
 DEFAULT_CONFIG = REPO_CONFIG / "line.toml"
@@ -34,6 +35,7 @@ class Key:
     doc: str
     check: Check | None = None
     optional: bool = False  # may be left unset (None)
+    parse: Callable[[Any], Any] | None = None  # a structured value (array of tables): its own parser
 
     @property
     def path(self) -> str:
@@ -82,16 +84,19 @@ LINE_KEYS: list[Key] = [
     Key("nozzles", "min_blow_s", float, 0.005, "shortest blow the valves can make (s)", positive),
     Key("nozzles", "max_blow_s", float, 0.100, "longest blow allowed (s)", positive),
     Key("nozzles", "default_blow_s", float, 0.020, "t_q used to solve the force F* (eq. 26) (s)", positive),
-    Key("nozzles", "open_latency_s", float, 0.004, "valve opening latency the planner compensates (s)", non_negative),
+    Key("nozzles", "open_latency_s", float, 0.004, "valve opening latency (coil on → air on) the planner compensates in the fire pulse, to which it adds half of plc.scan_s (the PLC opens at the first scan at or past the pulse) (s)", non_negative),
+    Key("nozzles", "close_latency_s", float, 0.003, "valve closing latency (coil off → air off) the planner compensates: it holds the coil for t_q + open_latency_s − close_latency_s − plc.scan_s/2, since the PLC closes at the first scan at or past that time (s)", non_negative),
     Key("material", "gangue_density", float, 1800.0, "ρ: gangue density (kg/m³)", positive),
     Key("material", "volume_factor", float, 0.524, "k_v: volume / bounding-box volume (0.524 = ellipsoid)", positive),
     Key("material", "max_size_m", float, 0.30, "largest plausible box side a, b or h (m); larger is a bad detection", positive),
     Key("model", "k1", float, 0.85, "eq. (28): coefficient of x0", positive),
     Key("model", "k2", float, 0.764, "eq. (28): coefficient of x_q", positive),
     Key("model", "b1", float, 0.00487, "eq. (28): constant (m)"),
+    Key("model", "compensation", tuple, (), "eq. (28)'s k1, k2, b1 per belt speed: an array of tables [[model.compensation]] with speed_mps, k1, k2, b1 (what `flexsort calibrate --write` writes from trials at several speeds), interpolated linearly in speed and held at the end rows; with rows it overrides model.k1, k2, b1", parse=parse_table),
 ]
 
-_TYPE_NAMES = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}
+_TYPE_NAMES = {float: "a number", int: "an integer", bool: "true or false", str: "a string",
+               tuple: "an array of tables"}
 
 
 def _schema_modules() -> list[list[Key]]:
@@ -119,6 +124,8 @@ def _coerce(key: Key, value: Any) -> Any:
         if key.optional:
             return None
         raise ConfigError(f"{key.path}: must be set")
+    if key.parse is not None:
+        return key.parse(value)
     t = key.type
     if t is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -150,6 +157,11 @@ def parse_set_value(key: Key, text: str) -> Any:
     text = text.strip()
     if key.optional and text.lower() in ("", "none", "null", "unset"):
         return None
+    if key.parse is not None:  # a structured value: TOML's inline syntax
+        try:
+            return tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{key.path}: not a TOML value (got {text!r}: {e})") from None
     if key.type is str:
         return text
     if key.type is bool:
@@ -267,5 +279,5 @@ def keys_markdown() -> str:
     rows = ["| key | type | default | meaning |", "|---|---|---|---|"]
     for k in schema().values():
         default = "unset" if k.default is None else json.dumps(k.default)
-        rows.append(f"| `{k.path}` | {k.type.__name__} | {default} | {k.doc} |")
+        rows.append(f"| `{k.path}` | {'array of tables' if k.parse else k.type.__name__} | {default} | {k.doc} |")
     return "\n".join(rows)

@@ -1,4 +1,4 @@
-"""The paper's flexible sorting model (DESIGN §1), in SI, on numpy arrays.
+"""The paper's flexible sorting model (README "Planner"), in SI, on numpy arrays.
 
 Forward: posture, mass, blow angle, entry height h0, pre-blow throw x0 (eqs. 5-8), the blown
 flight x_q (eqs. 9-20) and the compensated distance x_r (eq. 28). Inverse (eqs. 26, 27): with
@@ -13,28 +13,14 @@ import math
 import numpy as np
 
 from foundation.errors import ConfigError
+from host.compensation import coefficients_at
+from host.blow_angle import blow_angle_deg  # re-exported: the line's angle, eq. (4)
 from host.config import Config, validator
 
 G = 9.80665  # m/s²
 
 FLAT, OBLATE, VERTICAL = 0, 1, 2
 POSTURES = ("flat", "oblate", "vertical")
-
-
-def blow_angle_deg(cfg: Config, v0: float | None = None) -> float:
-    """θ: the fixed `nozzles.angle_deg`, else eq. (4) θ = base + slope·(v0 − 1), 1 ≤ v0 < 2.8."""
-    n = cfg.nozzles
-    v0 = cfg.belt.speed_mps if v0 is None else v0
-    if n.angle_deg is not None:
-        theta = n.angle_deg
-    else:
-        if not 1.0 <= v0 < 2.8:
-            raise ConfigError(f"belt.speed_mps: eq. (4) holds for 1 <= v0 < 2.8 m/s (got {v0}); "
-                              "set nozzles.angle_deg")
-        theta = n.angle_base_deg + n.angle_slope_deg_per_mps * (v0 - 1.0)
-    if not 0.0 < theta < 90.0:
-        raise ConfigError(f"nozzles.angle_deg: blow angle must be within (0, 90) deg (got {theta:.3f})")
-    return theta
 
 
 def posture(a: np.ndarray, b: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -68,7 +54,7 @@ class Model:
         lever = geo.nozzle_length_m / 2.0 + 0.150 * self.v0 - 0.080  # eq. (8)
         self.h0_base = geo.nozzle_axis_below_belt_m - lever * self.s  # h0 at h_g = 0, eq. (7)
         self.hp = geo.fall_height_m
-        self.k1, self.k2, self.b1 = cfg.model.k1, cfg.model.k2, cfg.model.b1
+        self.k1, self.k2, self.b1 = coefficients_at(cfg.model, self.v0)  # eq. (28) at this speed
         self.port_force = port_force(cfg)
 
     # -- forward ---------------------------------------------------------------------------

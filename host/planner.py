@@ -1,5 +1,12 @@
-"""Detections → blow plans, a whole batch at once (DESIGN §1: ports/time strategy, port split,
-port mask, fire pulse)."""
+"""Detections → blow plans, a whole batch at once (README "Planner": ports/time strategy, port
+split, port mask, fire pulse, coil time).
+
+Timing: the fire pulse aims the air at the moment the piece has thrown k1·x0 (eq. (28)'s
+correction of the pre-blow throw, so calibration moves the blow as well as the landing), less the
+belt's travel during `nozzles.open_latency_s` plus half a PLC scan (the PLC opens at the first
+scan at or past the pulse). The coil time `blow_s` is the planned air time t_q (`air_s`) plus
+open − close latency, less half a scan: the PLC closes at the first scan at or past it, so the air
+lasts t_q within ± half a scan, t_q on average."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -75,9 +82,10 @@ class Plans:
     fire_pulse: np.ndarray
     port_mask: np.ndarray
     error: list
+    air_s: np.ndarray  # planned air-on time t_q; blow_s is the coil time that delivers it
 
     def record(self, k: int) -> dict:
-        """Plan k as the JSON fields of DESIGN §3 (without id and lane)."""
+        """Plan k as the JSON fields of README "flexsort plan" (without id and lane)."""
         return {
             "posture": POSTURES[int(self.posture[k])],
             "mass_kg": float(self.mass_kg[k]),
@@ -94,6 +102,18 @@ class Plans:
             "fire_pulse": int(self.fire_pulse[k]),
             "port_mask": int(self.port_mask[k]),
         }
+
+
+def coil_offset_s(cfg: Config) -> float:
+    """Coil time − planned air time: the valve opens `open_latency_s` after the coil, closes
+    `close_latency_s` after it, and the PLC rounds the coil time up to a scan (−half a scan)."""
+    nz = cfg.nozzles
+    return nz.open_latency_s - nz.close_latency_s - cfg.plc.scan_s / 2
+
+
+def pulse_latency_s(cfg: Config) -> float:
+    """Fire pulse → air on, as the planner compensates it: the valve and half a scan."""
+    return cfg.nozzles.open_latency_s + cfg.plc.scan_s / 2
 
 
 class Planner:
@@ -117,7 +137,7 @@ class Planner:
         target = cfg.geometry.target_m
         code, aspect = posture(a, b, h)
         m = mass(cfg, a, b, h)
-        x0 = model.x0(h)
+        x0 = model.k1 * model.x0(h)  # the pre-blow throw, corrected (eq. 28): where the air should come on
         unreachable = model.xr_unblown(h) >= target
         with np.errstate(invalid="ignore", divide="ignore"):
             f_star = model.force_for(h, m, nz.default_blow_s, target)
@@ -137,7 +157,8 @@ class Planner:
             predicted = model.xr(h, m, force, t)
         i = np.rint(aspect / (aspect + 1.0) * d).astype(np.int64)
         j = d - i
-        lead = cfg.geometry.camera_to_discharge_m - x_m + x0 - model.v0 * nz.open_latency_s
+        lead = cfg.geometry.camera_to_discharge_m - x_m + x0 - model.v0 * pulse_latency_s(cfg)
+        coil = np.maximum(t + coil_offset_s(cfg), 1e-6)
         counts = lead * cfg.encoder.pulses_per_m
         far = ~(np.abs(counts) < 2 ** 31)  # no signed 32-bit count tells where it is
         pulse = wrap_int32(np.asarray(encoder, dtype=np.int64)
@@ -149,5 +170,5 @@ class Planner:
         for k in np.flatnonzero(unreachable | np.isnan(f_star)):
             error[k] = (f"target {target} m is reached without a blow "
                         f"(unblown x_r = {float(model.xr_unblown(h[k])):.4f} m)")
-        return Plans(code, m, model.theta_deg, x0, f_star, d_exact, d, i, j, t, predicted,
-                     saturated, pulse, self.masks[i, j], error)
+        return Plans(code, m, model.theta_deg, x0, f_star, d_exact, d, i, j, coil, predicted,
+                     saturated, pulse, self.masks[i, j], error, np.asarray(t, dtype=float))

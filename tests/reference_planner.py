@@ -1,4 +1,4 @@
-"""An independent reference of DESIGN §1: scalar, straightforward, one gangue at a time, with
+"""An independent reference of README "Planner": scalar, straightforward, one gangue at a time, with
 scipy's brentq for the inverse. It reads numbers from a Config but uses nothing of host.model
 or host.planner. The tests check the planner against it; benchmarks/bench_plan.py uses it as
 the straightforward baseline.
@@ -21,7 +21,7 @@ class Unplannable(ValueError):
 
 @dataclass
 class RefLine:
-    """The line parameters DESIGN §1 uses, copied out of a Config."""
+    """The line parameters the planner uses, copied out of a Config."""
 
     v0: float
     theta_deg: float
@@ -45,6 +45,8 @@ class RefLine:
     b1: float
     rows: int
     cols: int
+    close_latency: float = 0.0
+    scan: float = 0.0
 
     @classmethod
     def from_config(cls, cfg) -> "RefLine":
@@ -56,11 +58,22 @@ class RefLine:
             if not (1.0 <= v0 < 2.8):
                 raise ValueError("eq. (4) needs 1 <= v0 < 2.8")
             theta = n.angle_base_deg + n.angle_slope_deg_per_mps * (v0 - 1.0)
+        k1, k2, b1 = cfg.model.k1, cfg.model.k2, cfg.model.b1
+        table = sorted((r["speed_mps"], r["k1"], r["k2"], r["b1"]) for r in cfg.model.compensation)
+        if table:  # linear in speed between the rows around v0, the end rows beyond them
+            if v0 <= table[0][0]:
+                k1, k2, b1 = table[0][1:]
+            elif v0 >= table[-1][0]:
+                k1, k2, b1 = table[-1][1:]
+            else:
+                lo, hi = next((r0, r1) for r0, r1 in zip(table, table[1:]) if r0[0] <= v0 <= r1[0])
+                w = (v0 - lo[0]) / (hi[0] - lo[0])
+                k1, k2, b1 = (lo[i] + w * (hi[i] - lo[i]) for i in (1, 2, 3))
         return cls(v0, theta, geo.nozzle_length_m, geo.nozzle_axis_below_belt_m, geo.fall_height_m,
                    geo.target_m, cfg.material.gangue_density, cfg.material.volume_factor, n.bore_m,
                    n.pressure_pa, n.max_ports, n.min_blow_s, n.max_blow_s, n.default_blow_s,
                    n.open_latency_s, geo.camera_to_discharge_m, cfg.encoder.pulses_per_m,
-                   cfg.model.k1, cfg.model.k2, cfg.model.b1, n.grid_rows, n.grid_cols)
+                   k1, k2, b1, n.grid_rows, n.grid_cols, n.close_latency_s, cfg.plc.scan_s)
 
     # -- forward, one gangue ---------------------------------------------------------------
     @property
@@ -132,14 +145,17 @@ class RefLine:
             saturated = t_star < self.t_min or t_star > self.t_max
             blow = min(max(t_star, self.t_min), self.t_max)
         i = round(n / (n + 1.0) * d)
-        x0 = self.x0(h)
-        lead = self.camera_to_discharge - x_m + x0 - self.v0 * self.latency
+        x0 = self.k1 * self.x0(h)  # the air comes on where the corrected pre-blow throw ends
+        # the PLC opens at the first scan at or past the pulse: half a scan late on average
+        lead = self.camera_to_discharge - x_m + x0 - self.v0 * (self.latency + self.scan / 2)
+        # ... and closes at the first scan at or past the coil time: the air lasts blow + open − close
+        coil = max(blow + self.latency - self.close_latency - self.scan / 2, 1e-6)
         pulse = encoder + round(lead * self.ppm)
         pulse = (pulse + 2 ** 31) % 2 ** 32 - 2 ** 31
         mask = port_mask(self.rows, self.cols, i, d - i)
         return {"posture": post, "mass_kg": m, "theta_deg": self.theta_deg, "x0_m": x0,
                 "force_n": f_star, "ports_exact": d_exact, "ports": d, "ports_vertical": i,
-                "ports_horizontal": d - i, "blow_s": blow,
+                "ports_horizontal": d - i, "blow_s": coil,
                 "predicted_x_m": self.xr(h, m, force, blow), "saturated": saturated,
                 "fire_pulse": pulse, "port_mask": mask}
 

@@ -34,11 +34,23 @@ def trials(tmp_path):
 
 
 def test_eqs_29_to_31_by_hand(trials):
-    proc = flexsort("calibrate", trials)
+    proc = flexsort("calibrate", trials, "--pooled")
     assert proc.returncode == 0, proc.stderr
     got = json.loads(proc.stdout)
     assert list(got) == ["k1", "k2", "b1"]
     assert got == pytest.approx(HAND, rel=1e-6)
+
+
+def test_several_speeds_fit_one_row_each(trials):
+    # 1.4 m/s: trials 1, 2 → k1 = (0.833333 + 0.85)/2, k2 = (0.8 + 0.75)/2, b1 = (0.025 + b)/2 with
+    # b = 0.65 − k1·0.40 − k2·0.40; 1.6 m/s: trial 3 alone → k1 = 0.9, k2 = 0.7, b1 = 0.78 − 0.27 − 0.42
+    proc = flexsort("calibrate", trials)
+    assert proc.returncode == 0, proc.stderr
+    rows = json.loads(proc.stdout)["compensation"]
+    k1, k2 = (0.8333333 + 0.85) / 2, 0.775
+    b1 = ((0.71 - k1 * 0.36 - k2 * 0.50) + (0.65 - k1 * 0.40 - k2 * 0.40)) / 2
+    assert rows == [pytest.approx({"speed_mps": 1.4, "k1": k1, "k2": k2, "b1": b1}, rel=1e-6),
+                    pytest.approx({"speed_mps": 1.6, "k1": 0.9, "k2": 0.7, "b1": 0.09}, rel=1e-6)]
 
 
 def test_fit_reproduces_known_coefficients():
@@ -76,7 +88,7 @@ def test_write_preserves_the_rest_of_the_file(tmp_path, trials):
     cfg = tmp_path / "line.toml"
     shutil.copy(ROOT / "config" / "line.toml", cfg)
     before = cfg.read_text().splitlines()
-    proc = flexsort("calibrate", trials, "--write", cfg)
+    proc = flexsort("calibrate", trials, "--pooled", "--write", cfg)
     assert proc.returncode == 0, proc.stderr
     after = cfg.read_text().splitlines()
     assert len(after) == len(before)
@@ -102,11 +114,11 @@ def test_write_angles_into_nozzles(tmp_path):
 
 def test_write_creates_a_file_or_a_section(tmp_path, trials):
     new = tmp_path / "new.toml"
-    assert flexsort("calibrate", trials, "--write", new).returncode == 0
+    assert flexsort("calibrate", trials, "--pooled", "--write", new).returncode == 0
     assert tomllib.loads(new.read_text())["model"] == pytest.approx(HAND, rel=1e-6)
     other = tmp_path / "other.toml"
     other.write_text("# my line\n[belt]\nspeed_mps = 1.2  # slow\n")
-    assert flexsort("calibrate", trials, "--write", other).returncode == 0
+    assert flexsort("calibrate", trials, "--pooled", "--write", other).returncode == 0
     text = other.read_text()
     assert text.startswith("# my line\n[belt]\nspeed_mps = 1.2  # slow\n")
     data = tomllib.loads(text)
@@ -127,7 +139,7 @@ def test_write_refuses_a_fit_the_config_rejects(tmp_path):
     cfg = tmp_path / "line.toml"
     shutil.copy(ROOT / "config" / "line.toml", cfg)
     before = cfg.read_text()
-    line = assert_user_error(flexsort("calibrate", bad, "--write", cfg), "model.k1", "unchanged")
+    line = assert_user_error(flexsort("calibrate", bad, "--pooled", "--write", cfg), "model.k1", "unchanged")
     assert str(tmp_path / ".line") not in line  # names the real file, not the temporary one
     assert cfg.read_text() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["line.toml", "t.csv"]  # no temporary left
@@ -142,7 +154,7 @@ def test_write_into_a_missing_folder_is_one_line(tmp_path, trials, capsys):
 def test_write_refuses_a_file_that_is_not_toml(tmp_path, trials):
     cfg = tmp_path / "broken.toml"
     cfg.write_text("[model\nk1 = 1\n")
-    assert_user_error(flexsort("calibrate", trials, "--write", cfg), "broken.toml", "TOML")
+    assert_user_error(flexsort("calibrate", trials, "--pooled", "--write", cfg), "broken.toml", "TOML")
     assert cfg.read_text() == "[model\nk1 = 1\n"
 
 
@@ -193,3 +205,42 @@ def test_read_columns_ignores_other_columns_and_a_bom(tmp_path):
     assert cols["speed"].tolist() == [1.0, 1.5] and cols["angle_deg"].tolist() == [30.0, 47.0]
     with pytest.raises(CalibrationError, match="missing column 'nope'"):
         read_columns(p, ("nope",))
+
+
+def test_write_per_speed_table_then_scalars(tmp_path, trials):
+    # a scenario including another: the table goes in as [[model.compensation]] and the planner
+    # reads it at its speed; writing scalars later removes it again (and masks an included one)
+    base = tmp_path / "base.toml"
+    base.write_text(f'include = "{ROOT / "config" / "line.toml"}"\n')
+    line = tmp_path / "line.toml"
+    line.write_text('include = "base.toml"\n# my line\n[belt]\nspeed_mps = 1.5\n')
+    proc = flexsort("calibrate", trials, "--write", line)
+    assert proc.returncode == 0, proc.stderr
+    text = line.read_text()
+    assert text.startswith('include = "base.toml"\n# my line\n[belt]\nspeed_mps = 1.5\n')
+    assert text.count("[[model.compensation]]") == 2
+    cfg = load_config(line)
+    from host.model import Model
+
+    rows = json.loads(proc.stdout)["compensation"]
+    m = Model(cfg)  # 1.5 m/s: halfway between the rows of 1.4 and 1.6
+    assert m.k1 == pytest.approx((rows[0]["k1"] + rows[1]["k1"]) / 2)
+    assert m.b1 == pytest.approx((rows[0]["b1"] + rows[1]["b1"]) / 2)
+    assert Model(cfg, 2.5).k2 == pytest.approx(rows[1]["k2"])  # held beyond the last row
+    # moving the table into the included file, then writing scalars into the scenario
+    base.write_text(base.read_text() + text[text.index("[[model.compensation]]"):])
+    line.write_text('include = "base.toml"\n[belt]\nspeed_mps = 1.5\n')
+    assert load_config(line).model.compensation
+    assert flexsort("calibrate", trials, "--pooled", "--write", line).returncode == 0
+    cfg = load_config(line)
+    assert cfg.model.compensation == () and Model(cfg).k1 == pytest.approx(HAND["k1"], rel=1e-6)
+
+
+def test_bad_compensation_table_is_one_line(tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_text("[[model.compensation]]\nspeed_mps = 1.4\nk1 = 0.9\nk2 = 0.6\n")
+    with pytest.raises(Exception, match=r"model.compensation\[0\]: missing b1"):
+        load_config(p)
+    line = assert_user_error(flexsort("config", "show", "--set", "model.compensation=[{speed_mps = 1, k1 = 1}"),
+                             "model.compensation")
+    assert "TOML" in line

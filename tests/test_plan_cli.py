@@ -188,11 +188,11 @@ def test_summary_table():
 
 
 def test_fire_pulse_wraps_as_signed_32_bit():
-    # default line, a = b = h = 0.1, x_m = 0.1: 17548 pulses ahead (worked in test_planner.py)
+    # default line, a = b = h = 0.1, x_m = 0.1: 17000 pulses ahead (worked in test_planner.py)
     out = plan_lines([detection(id=1, encoder=2 ** 31 - 10000, x_m=0.1, a_m=0.1, b_m=0.1, h_m=0.1),
                       detection(id=2, encoder=-5, x_m=0.1, a_m=0.1, b_m=0.1, h_m=0.1)])
-    assert out[0]["fire_pulse"] == -2 ** 31 + 7548
-    assert out[1]["fire_pulse"] == 17543
+    assert out[0]["fire_pulse"] == -2 ** 31 + 7000
+    assert out[1]["fire_pulse"] == 16995
 
 
 @pytest.mark.parametrize("speed,angle", [(1.0, None), (1.9, 55.0), (2.6, None), (2.3, 35.0)])

@@ -1,4 +1,4 @@
-"""The batch planner (host.planner) against the independent scalar reference of DESIGN §1
+"""The batch planner (host.planner) against the independent scalar reference of README "Planner"
 (tests/reference_planner.py: scipy root finding, one gangue at a time), plus its properties."""
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from host.config import load_config
-from host.planner import Planner, mask_table, port_order, wrap_int32
+from host.planner import Planner, coil_offset_s, mask_table, port_order, wrap_int32
 from reference_planner import RefLine, Unplannable, port_mask
 
 INT_FIELDS = ("ports", "ports_vertical", "ports_horizontal", "port_mask")
@@ -24,11 +24,17 @@ def random_line(rng: np.random.Generator, v0: float, fixed_angle: bool):
             f"nozzles.max_blow_s={rng.uniform(0.03, 0.15)}",
             f"nozzles.default_blow_s={rng.uniform(0.01, 0.03)}",
             f"nozzles.open_latency_s={rng.uniform(0, 0.01)}",
+            f"nozzles.close_latency_s={rng.uniform(0, 0.008)}",
+            f"plc.scan_s={rng.uniform(0.0005, 0.004)}",
             f"model.k1={rng.uniform(0.7, 1.0)}", f"model.k2={rng.uniform(0.6, 1.0)}",
             f"model.b1={rng.uniform(-0.01, 0.01)}",
             f"encoder.pulses_per_m={rng.uniform(2000, 20000)}"]
     if fixed_angle:
         sets.append(f"nozzles.angle_deg={rng.uniform(20, 75)}")
+    if rng.random() < 0.5:  # a per-speed table around v0 (or beyond it: held at its end)
+        rows = ", ".join(f"{{speed_mps = {v}, k1 = {rng.uniform(0.7, 1.0)}, k2 = {rng.uniform(0.6, 1.0)}, "
+                         f"b1 = {rng.uniform(-0.01, 0.01)}}}" for v in sorted(rng.uniform(0.8, 3.0, 3)))
+        sets.append(f"model.compensation=[{rows}]")
     cfg = load_config(None, sets)
     unblown = RefLine.from_config(cfg).xr(0.0, 1.0, 0.0, 0.0)
     return cfg.with_values({"geometry.target_m": unblown + rng.uniform(0.05, 0.6)})
@@ -83,13 +89,15 @@ def test_saturated_both_ways_match_the_reference():
     # the longest with every port (and 0.28 m at 2e5 Pa: no blow time reaches the target)
     a = np.array([0.02, 0.3, 0.1])
     out = compare(cfg, a, a, a, np.zeros(3), np.zeros(3, dtype=np.int64))
+    coil = coil_offset_s(cfg)  # blow_s is the coil time: the air time plus open − close − half a scan
+    assert coil == pytest.approx(0.004 - 0.003 - 0.0005)
     assert [o["saturated"] for o in out] == [True, True, False]
-    assert out[0]["blow_s"] == 0.015 and out[0]["predicted_x_m"] > 0.85
-    assert out[1]["blow_s"] == 0.03 and out[1]["predicted_x_m"] < 0.85
+    assert out[0]["blow_s"] == pytest.approx(0.015 + coil) and out[0]["predicted_x_m"] > 0.85
+    assert out[1]["blow_s"] == pytest.approx(0.03 + coil) and out[1]["predicted_x_m"] < 0.85
     weak = load_config(None, ["nozzles.pressure_pa=2e5"])
     big = np.array([0.28])
     out = compare(weak, big, big, big, np.zeros(1), np.zeros(1, dtype=np.int64))
-    assert out[0]["saturated"] and out[0]["blow_s"] == 0.1
+    assert out[0]["saturated"] and out[0]["blow_s"] == pytest.approx(0.1 + coil)
 
 
 def test_unreachable_gangue_gets_an_error_not_a_plan():
@@ -126,14 +134,15 @@ def test_unsaturated_plan_lands_on_the_target(a, b, h, x):
     p = PLANNER.plan(np.array([a]), np.array([b]), np.array([h]), np.array([x]), np.array([0]))
     if p.error[0] is not None:
         return
+    assert p.blow_s[0] == pytest.approx(p.air_s[0] + coil_offset_s(CFG))  # the coil time delivers the air time
     if p.saturated[0]:
-        assert p.blow_s[0] in (CFG.nozzles.min_blow_s, CFG.nozzles.max_blow_s)
+        assert p.air_s[0] in (CFG.nozzles.min_blow_s, CFG.nozzles.max_blow_s)
         return
-    assert CFG.nozzles.min_blow_s <= p.blow_s[0] <= CFG.nozzles.max_blow_s
+    assert CFG.nozzles.min_blow_s <= p.air_s[0] <= CFG.nozzles.max_blow_s
     assert p.predicted_x_m[0] == pytest.approx(CFG.geometry.target_m, rel=1e-9)
     # the blow as issued, run through the forward model, lands there too
     m = PLANNER.model
-    fwd = m.xr(np.array([h]), p.mass_kg, p.ports * m.port_force, p.blow_s)
+    fwd = m.xr(np.array([h]), p.mass_kg, p.ports * m.port_force, p.air_s)
     assert fwd[0] == pytest.approx(CFG.geometry.target_m, rel=1e-9)
 
 
@@ -176,11 +185,11 @@ def test_plan_masks_have_popcount_ports():
 
 
 def test_fire_pulse_by_hand_and_its_wrap():
-    # default line: lead = 1.5 − x_m + x0 − 1.4·0.004 m; a = b = h = 0.1 → x0 = 0.3604115 m;
-    # x_m = 0.1: (1.5 − 0.1 + 0.3604115 − 0.0056)·10000 = 17548.1 → 17548 pulses
+    # default line: lead = 1.5 − x_m + k1·x0 − 1.4·(0.004 + 0.001/2) m; a = b = h = 0.1 →
+    # x0 = 0.3604115 m, k1 = 0.85; x_m = 0.1: (1.4 + 0.3063498 − 0.0063)·10000 = 17000.5 → 17000
     one = np.array([0.1])
-    for enc, want in [(0, 17548), (1000, 18548), (2 ** 31 - 10000, -2 ** 31 + 7548),
-                      (-2 ** 31, -2 ** 31 + 17548), (2 ** 40 + 5, 17553)]:
+    for enc, want in [(0, 17000), (1000, 18000), (2 ** 31 - 10000, -2 ** 31 + 7000),
+                      (-2 ** 31, -2 ** 31 + 17000), (2 ** 40 + 5, 17005)]:
         p = PLANNER.plan(one, one, one, one, np.array([enc], dtype=np.int64))
         assert int(p.fire_pulse[0]) == want, enc
 
@@ -201,6 +210,6 @@ def test_fire_pulse_beyond_32_bits_is_an_error():
     assert p.error[0] is None
     assert "x_m" in p.error[1] and "32-bit" in p.error[1]
     assert "x_m" in p.error[2]
-    # x_m = −200 km: (1.5 + 200000 + 0.3604115 − 0.0056)·10000 = 2000018548 counts, still a DINT
+    # x_m = −200 km: (1.5 + 200000 + 0.3063498 − 0.0063)·10000 = 2000018000 counts, still a DINT
     near = PLANNER.plan(one, one, one, np.array([-2.0e5]), np.array([0]))
-    assert near.error[0] is None and int(near.fire_pulse[0]) == 2000018548
+    assert near.error[0] is None and int(near.fire_pulse[0]) == 2000018000
