@@ -7,15 +7,21 @@
   plus plans the host had to drop (full ring); missed_plans: every plan that never blew (late,
   dropped, skipped by the watchdog, rejected);
 - blow_onset_error_mm: |belt travel between the moment the air reached the nozzle and the moment
-  the plan meant it to| (p50, p99, max), and its analytic floor
-  v·scan/2 + one encoder count + v·valve jitter;
-- air_nl: air drawn by the valves (normal litres).
+  the plan meant it to| (p50, p99, max), and its bound `onset_floor_mm` when the planner's
+  latencies are the valves' (README "Metrics");
+- air_time_error_ms: measured air-on time − the planned air time t_q, over every fired blow
+  (mean, p99 of |·|);
+- air_nl: air drawn by the valves (normal litres; `hil.valves`: choked flow, discharge
+  coefficient 0.8, the drooped pressure, from air on to air off).
 """
 from __future__ import annotations
 
 import numpy as np
 
 from hil.harness import Run
+from hil.valves import DISCHARGE_COEFFICIENT
+from host.config import Config
+from host.planner import coil_offset_s
 from plc_logic.layout import FLAG
 
 BINS = ("coal", "gangue", "overshoot")
@@ -34,9 +40,22 @@ def hit_of(run: Run) -> np.ndarray:
     return run.flight.jet_dv_mps >= run.cfg.bins.hit_min_dv_mps
 
 
-def onset_floor_mm(cfg) -> float:
-    v = cfg.belt.speed_mps
-    return (v * cfg.plc.scan_s / 2 + 1.0 / cfg.encoder.pulses_per_m + v * cfg.valves.jitter_s) * 1e3
+def onset_floor_mm(cfg: Config) -> float:
+    """The most the blow onset can be off when the planner's latencies are the valves' (mm):
+    1.5 encoder counts (the camera's count is floored, the pulse's lead rounded), v·scan/2 (the
+    PLC opens at the first scan at or past the pulse; half a scan is compensated), v·jitter (the
+    valve), and the belt's ripple over the scan and the opening latency, v·A·(scan + open + jitter)."""
+    v = cfg.belt.speed_mps * cfg.plant.belt_speed_factor
+    scan, va = cfg.plc.scan_s, cfg.valves
+    return (1.5 / cfg.encoder.pulses_per_m + v * scan / 2 + v * va.jitter_s
+            + v * cfg.plant.belt_ripple * (scan + va.open_latency_s + va.jitter_s)) * 1e3
+
+
+def air_time_error_ms(run: Run) -> np.ndarray:
+    """Per fired blow of its own: measured air-on time − planned air time (ms)."""
+    own = (run.air_on_us >= 0) & (run.air_off_us >= 0) & (run.plans.seq >= 0)
+    planned = run.plans.blow_s[own] - coil_offset_s(run.cfg)
+    return ((run.air_off_us[own] - run.air_on_us[own]) / 1e6 - planned) * 1e3
 
 
 def _stats(v: np.ndarray) -> dict:
@@ -56,6 +75,7 @@ def metrics(run: Run) -> dict:
     gangue_hit = int((g & hit).sum())
     gangue_sorted = int((g & hit & in_window).sum())
     onset = run.onset_error_mm[~np.isnan(run.onset_error_mm)]
+    air_err = air_time_error_ms(run)
     c = run.counters
     planned = run.plans.seq >= 0
     return {
@@ -83,7 +103,10 @@ def metrics(run: Run) -> dict:
         "blow_onset_error_mm": _stats(onset),
         "blow_onset_floor_mm": round(onset_floor_mm(cfg), 4),
         "blow_onset_bias_mm": round(float(np.mean(onset)), 4) if len(onset) else None,
+        "air_time_error_ms": {"mean": round(float(np.mean(air_err)), 4) if len(air_err) else None,
+                              "p99": _stats(air_err)["p99"]},
         "air_nl": round(run.air_nl, 2),
+        "air_discharge_coefficient": DISCHARGE_COEFFICIENT,
         "plc_scans": run.scans,
         "plc_scans_every": int(run.sim_us // max(1, round(cfg.plc.scan_s * 1e6))),
         "watchdog_trips": int(c["watchdog_trips"]),
@@ -104,6 +127,7 @@ SUMMARY_ROWS = [
     ("coal / ejected", None, None),
     ("late plans / missed plans", None, None),
     ("blow onset error p50/p99/max (mm)", None, None),
+    ("air-on time − plan, mean / p99 (ms)", None, None),
     ("air used (NL)", "air_nl", "{:.1f}"),
     ("PLC scans run / on the grid", None, None),
 ]
@@ -123,6 +147,8 @@ def summary(m: dict) -> str:
         "blow onset error p50/p99/max (mm)": f"{fmt(o['p50'], '{:.2f}')} / {fmt(o['p99'], '{:.2f}')} / "
                                              f"{fmt(o['max'], '{:.2f}')}  (floor {m['blow_onset_floor_mm']:.2f})",
         "PLC scans run / on the grid": f"{m['plc_scans']} / {m['plc_scans_every']}",
+        "air-on time − plan, mean / p99 (ms)": f"{fmt(m['air_time_error_ms']['mean'], '{:+.3f}')} / "
+                                               f"{fmt(m['air_time_error_ms']['p99'], '{:.3f}')}",
     }
     rows = [("scenario", m["scenario"] or "-")]
     for label, key, f in SUMMARY_ROWS:

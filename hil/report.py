@@ -1,4 +1,5 @@
-"""`--report DIR`: metrics.json, pieces.csv (one row per piece) and the plots (matplotlib, Agg)."""
+"""`--report DIR`: metrics.json, pieces.csv (one row per piece), config.json (the effective
+configuration, for an independent audit) and the plots (matplotlib, Agg)."""
 from __future__ import annotations
 
 import csv
@@ -10,7 +11,7 @@ import numpy as np
 from hil.harness import Run
 from hil.metrics import BINS, bin_of, hit_of, onset_floor_mm
 from host.model import POSTURES
-from host.planner import wrap_int32
+from host.planner import coil_offset_s, wrap_int32
 from plc_logic.layout import FLAG
 
 COLUMNS = [
@@ -19,7 +20,7 @@ COLUMNS = [
     # the cameras
     "nir_class", "det_a_m", "det_b_m", "det_h_m", "det_x_m", "nir_x_m", "det_encoder", "det_at_host_s",
     # the plan
-    "plan_from", "plan_a_m", "plan_b_m", "plan_h_m", "plan_x_m", "plan_seq", "plan_error", "ports", "port_mask", "blow_s", "fire_pulse", "predicted_x_m", "saturated", "dropped",
+    "plan_from", "plan_a_m", "plan_b_m", "plan_h_m", "plan_x_m", "plan_seq", "plan_error", "ports", "port_mask", "blow_s", "air_s", "fire_pulse", "predicted_x_m", "saturated", "dropped",
     # the PLC's fire log
     "fire_flags", "fire_outcome", "fire_on_pulse", "fire_off_pulse", "fire_duration_us", "on_scan_s", "off_scan_s",
     # the valves and the flight
@@ -49,6 +50,7 @@ def write_pieces_csv(run: Run, path: Path) -> None:
     hit, bins = hit_of(run), bin_of(run)
     enc = wrap_int32(d.encoder)
     t_cam = run.belt.time_at_travel(p.s_cam_m)
+    offset = coil_offset_s(run.cfg)  # blow_s is the coil time; air_s the air time it was planned for
     with open(path, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(COLUMNS)
@@ -56,14 +58,15 @@ def write_pieces_csv(run: Run, path: Path) -> None:
             planned = pl.seq[i] >= 0
             w.writerow([
                 i, int(p.lane[i]), "gangue" if p.gangue[i] else "coal", _f(p.size_m[i]), _f(p.a_m[i]), _f(p.b_m[i]),
-                _f(p.h_m[i]), POSTURES[int(p.posture[i])], _f(p.mass_kg[i]), _f(p.density[i], 1), _f(p.y_m[i]),
+                _f(p.h_m[i]), POSTURES[int(p.posture[i])], _f(p.mass_kg[i], 7), _f(p.density[i], 1), _f(p.y_m[i]),
                 _f(t_cam[i] / 1e6, 6),
                 "gangue" if d.nir_gangue[i] else "coal", _f(d.a_m[i]), _f(d.b_m[i]), _f(d.h_m[i]), _f(d.x_m[i]),
                 _f(d.nir_x_m[i]), int(enc[i]), _s(int(d.deliver_us[i])),
                 pl.source.get(i, ""), *(_f(v) for v in pl.inputs[i]),
                 int(pl.seq[i]) if planned else "", pl.error.get(i, ""),
                 int(pl.ports[i]) if planned else "", int(pl.port_mask[i]) if planned else "",
-                _f(pl.blow_s[i], 6) if planned else "", int(pl.fire_pulse[i]) if planned else "",
+                _f(pl.blow_s[i], 6) if planned else "", _f(pl.blow_s[i] - offset, 6) if planned else "",
+                int(pl.fire_pulse[i]) if planned else "",
                 _f(pl.predicted_x_m[i]) if planned else "", int(pl.saturated[i]) if planned else "", int(pl.dropped[i]),
                 int(run.fire_flags[i]) if run.fire_flags[i] >= 0 else "", _outcome(int(run.fire_flags[i])),
                 int(run.on_pulse[i]) if run.fire_flags[i] >= 0 else "", int(run.off_pulse[i]) if run.fire_flags[i] >= 0 else "",
@@ -71,15 +74,16 @@ def write_pieces_csv(run: Run, path: Path) -> None:
                 _s(int(run.on_scan_us[i])), _s(int(run.off_scan_us[i])),
                 _s(int(run.air_on_us[i])), _s(int(run.air_off_us[i])), _f(run.onset_error_mm[i], 4),
                 _s(int(run.t_edge_us[i])), _f(run.v_leave[i]), int(run.flight.blows[i]),
-                _f(run.flight.jet_dv_mps[i], 4), int(hit[i]), _f(run.flight.landing_m[i], 4), BINS[int(bins[i])],
+                _f(run.flight.jet_dv_mps[i], 6), int(hit[i]), _f(run.flight.landing_m[i], 4), BINS[int(bins[i])],
             ])
 
 
 def write_report(run: Run, metrics: dict, out: Path) -> list[Path]:
     """Everything into `out` (created); the files written."""
     out.mkdir(parents=True, exist_ok=True)
-    files = [out / "metrics.json", out / "pieces.csv"]
+    files = [out / "metrics.json", out / "pieces.csv", out / "config.json"]
     files[0].write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+    files[2].write_text(run.cfg.to_json() + "\n", encoding="utf-8")  # what an independent audit needs
     write_pieces_csv(run, files[1])
     files += _plots(run, metrics, out)
     return files
@@ -136,7 +140,7 @@ def _plots(run: Run, metrics: dict, out: Path) -> list[Path]:
     ax.set_xlabel("blow onset − ideal moment, as belt travel (mm)")
     ax.set_ylabel("blows")
     o = metrics["blow_onset_error_mm"]
-    ax.set_title(f"blow onset error: p99 {o['p99']} mm, floor ±{floor:.2f} mm (v·scan/2 + 1 count + v·jitter)")
+    ax.set_title(f"blow onset error: p99 {o['p99']} mm, floor ±{floor:.2f} mm (1.5 counts + v·scan/2 + v·jitter + ripple)")
     files.append(_save(fig, out / "onset_error.png"))
     # -- a timeline of the valves ------------------------------------------------------------------------
     fig, ax = plt.subplots(figsize=(10, 3.5))
