@@ -20,7 +20,7 @@ import numpy as np
 
 from hil.harness import Run
 from hil.valves import DISCHARGE_COEFFICIENT
-from host.config import Config
+from foundation.config import Config
 from host.planner import coil_offset_s
 from plc_logic.layout import FLAG
 

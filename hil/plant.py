@@ -18,7 +18,7 @@ import numpy as np
 
 from hil.plant_jets import G, Array, Flight, axis_crossing, drag_factor, jet_force, jets, landed_x
 from hil.valves import Blows
-from host.config import Config
+from foundation.config import Config
 
 __all__ = ["Array", "Flight", "drag_factor", "fly", "jet_force", "jets", "landed_x"]
 

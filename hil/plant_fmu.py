@@ -20,7 +20,7 @@ from hil.fmu_load import INPUTS, OUTPUTS, PARAMETERS, load
 from hil.plant_jets import G, Array, Flight, axis_crossing, drag_factor, jet_force, jets, landed_x
 from hil.valves import Blows
 from foundation.errors import UsageError
-from host.config import Config
+from foundation.config import Config
 
 POOL = 256  # pieces in the air at once (numpy rounds over this many)
 GUARD_S = 10.0  # nothing flies this long: a piece blown upward forever lands where it is

@@ -28,7 +28,7 @@ import numpy as np
 from hil.belt import US
 from hil.valves import Blows
 from host.blow_angle import blow_angle_deg
-from host.config import Config
+from foundation.config import Config
 
 G = 9.80665  # standard gravity (m/s²): the plant's own
 REACH_M = 0.25  # a jet may touch a piece whose centre is within this height of the aim point

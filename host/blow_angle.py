@@ -3,7 +3,7 @@ read it; the plant adds its own mounting error on top)."""
 from __future__ import annotations
 
 from foundation.errors import ConfigError
-from host.config import Config
+from foundation.config import Config
 
 
 def blow_angle_deg(cfg: Config, v0: float | None = None) -> float:

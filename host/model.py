@@ -13,9 +13,9 @@ import math
 import numpy as np
 
 from foundation.errors import ConfigError
-from host.compensation import coefficients_at
+from foundation.config import Config, validator
 from host.blow_angle import blow_angle_deg  # re-exported: the line's angle, eq. (4)
-from host.config import Config, validator
+from host.compensation import coefficients_at
 
 G = 9.80665  # m/s²
 

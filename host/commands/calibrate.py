@@ -9,10 +9,10 @@ from pathlib import Path
 
 from typing import Callable
 
+from foundation.config import load_config
 from foundation.errors import ConfigError, UsageError
 from host.calibrate import (TRIAL_COLUMNS, CalibrationError, fit_angles, fit_trials_per_speed, remove_table,
                             write_section, write_table)
-from host.config import load_config
 
 
 def register(sub: argparse._SubParsersAction) -> None:
