@@ -75,20 +75,20 @@ def read_columns(path: str | Path, columns: tuple[str, ...],
 
 
 def fit_compensation(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
-                     f: np.ndarray) -> dict[str, float]:
+                     f: np.ndarray, affine: bool = False) -> dict[str, float]:
     """Eqs. (29)-(31): k1 = mean(C/A), k2 = mean(D/B), b1 = mean(f − k1·A − k2·B), with A, B the
-    theoretical and C, D the actual throws before and after the blow, f the actual distance."""
-    k1 = float(np.mean(C / A))
+    theoretical and C, D the actual throws before and after the blow, f the actual distance.
+    `affine` (beyond the paper): C ≈ k1·A + x0_offset_m by least squares instead of the ratio, when
+    the trials' A spread (a mounting or angle the model does not know makes the actual entry into
+    the jet depend on the piece's height differently than x0 does), b1 = mean(f − k1·A − x0_offset_m − k2·B)."""
+    k1, b0 = float(np.mean(C / A)), 0.0
+    if affine and len(A) >= 3 and float(np.std(A)) > 1e-4:
+        slope, icpt = np.polyfit(A, C, 1)
+        if slope > 0:
+            k1, b0 = float(slope), float(icpt)
     k2 = float(np.mean(D / B))
-    b1 = float(np.mean(f - k1 * A - k2 * B))
-    return {"k1": k1, "k2": k2, "b1": b1}
-
-
-def fit_trials(path: str | Path) -> dict[str, float]:
-    """k1, k2, b1 from a trials CSV (columns TRIAL_COLUMNS; other columns allowed)."""
-    c = read_columns(path, TRIAL_COLUMNS, positive=("theory_x0_m", "theory_xq_m"))
-    return fit_compensation(c["theory_x0_m"], c["theory_xq_m"], c["actual_x0_m"],
-                            c["actual_xq_m"], c["actual_x_m"])
+    b1 = float(np.mean(f - k1 * A - b0 - k2 * B))
+    return {"k1": k1, "k2": k2, "b1": b1, "x0_offset_m": b0}
 
 
 SPEED_COLUMN = "speed_mps"
@@ -118,10 +118,10 @@ def fit_trials_per_speed(path: str | Path, pooled: bool = False) -> dict[str, ob
     for v in speeds:
         sel = c[SPEED_COLUMN] == v if with_speed else np.ones(len(c["theory_x0_m"]), dtype=bool)
         fit = fit_compensation(c["theory_x0_m"][sel], c["theory_xq_m"][sel], c["actual_x0_m"][sel],
-                               c["actual_xq_m"][sel], c["actual_x_m"][sel])
+                               c["actual_xq_m"][sel], c["actual_x_m"][sel], affine=not pooled)
         fits.append({SPEED_COLUMN: float(v), **fit})
     if len(fits) == 1:
-        return {k: fits[0][k] for k in ("k1", "k2", "b1")}
+        return {k: fits[0][k] for k in ("k1", "k2", "b1", "x0_offset_m")}
     return {"compensation": fits}
 
 

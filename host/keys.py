@@ -70,7 +70,8 @@ class ModelCoefficients:
     k1: float = key(0.85, "eq. (28): coefficient of x0", positive)
     k2: float = key(0.764, "eq. (28): coefficient of x_q", positive)
     b1: float = key(0.00487, "eq. (28): constant (m)")
-    compensation: tuple[dict[str, float], ...] = key((), "eq. (28)'s k1, k2, b1 per belt speed: an array of tables [[model.compensation]] with speed_mps, k1, k2, b1 (what `flexsort calibrate --write` writes from trials at several speeds), interpolated linearly in speed and held at the end rows; with rows it overrides model.k1, k2, b1", parse=parse_table)
+    x0_offset_m: float = key(0.0, "beyond the paper: the pre-blow throw's correction is k1·x0 + x0_offset_m (m), in eq. (28) and in the fire pulse; `flexsort calibrate` fits it with k1 by least squares from trials at one speed (the paper's eq. (29), k1 = mean of the ratios, leaves it 0: --pooled)")
+    compensation: tuple[dict[str, float], ...] = key((), "eq. (28)'s k1, k2, b1 per belt speed: an array of tables [[model.compensation]] with speed_mps, k1, k2, b1 and optionally x0_offset_m (what `flexsort calibrate --write` writes from trials at several speeds), interpolated linearly in speed and held at the end rows; with rows it overrides model.k1, k2, b1, x0_offset_m", parse=parse_table)
 
 
 

@@ -54,7 +54,7 @@ class Model:
         lever = geo.nozzle_length_m / 2.0 + 0.150 * self.v0 - 0.080  # eq. (8)
         self.h0_base = geo.nozzle_axis_below_belt_m - lever * self.s  # h0 at h_g = 0, eq. (7)
         self.hp = geo.fall_height_m
-        self.k1, self.k2, self.b1 = coefficients_at(cfg.model, self.v0)  # eq. (28) at this speed
+        self.k1, self.k2, self.b1, self.x0_offset = coefficients_at(cfg.model, self.v0)  # eq. (28) at this speed
         self.port_force = port_force(cfg)
 
     # -- forward ---------------------------------------------------------------------------
@@ -66,6 +66,10 @@ class Model:
         """Pre-blow throw x0 = v0·√(2·h0/g) (eqs. 5, 6)."""
         return self.v0 * np.sqrt(2.0 * self.h0(h) / G)
 
+    def x0_corrected(self, h: np.ndarray) -> np.ndarray:
+        """The pre-blow throw as calibrated, k1·x0 + x0_offset_m: where the air should come on."""
+        return self.k1 * self.x0(h) + self.x0_offset
+
     def xq(self, h: np.ndarray, m: np.ndarray, force: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Post-blow throw x_q (eqs. 9-20) for force F (N) acting for t (s)."""
         h0 = self.h0(h)
@@ -76,8 +80,8 @@ class Model:
         return vp * fall / G
 
     def xr(self, h: np.ndarray, m: np.ndarray, force: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """Compensated landing distance x_r = k1·x0 + k2·x_q + b1 (eq. 28)."""
-        return self.k1 * self.x0(h) + self.k2 * self.xq(h, m, force, t) + self.b1
+        """Compensated landing distance x_r = k1·x0 + x0_offset + k2·x_q + b1 (eq. 28)."""
+        return self.x0_corrected(h) + self.k2 * self.xq(h, m, force, t) + self.b1
 
     def xr_unblown(self, h: np.ndarray) -> np.ndarray:
         """x_r with no blow (F·t = 0, t = 0)."""
@@ -86,7 +90,7 @@ class Model:
 
     # -- inverse ---------------------------------------------------------------------------
     def _xq_target(self, h: np.ndarray, target: float) -> np.ndarray:
-        return (target - self.b1 - self.k1 * self.x0(h)) / self.k2
+        return (target - self.b1 - self.x0_corrected(h)) / self.k2
 
     def force_for(self, h: np.ndarray, m: np.ndarray, t: float, target: float) -> np.ndarray:
         """F* such that x_r = target with the blow lasting t (eq. 26); NaN where unreachable."""

@@ -1,8 +1,8 @@
 """Detections → blow plans, a whole batch at once (README "Planner": ports/time strategy, port
 split, port mask, fire pulse, coil time).
 
-Timing: the fire pulse aims the air at the moment the piece has thrown k1·x0 (eq. (28)'s
-correction of the pre-blow throw, so calibration moves the blow as well as the landing), less the
+Timing: the fire pulse aims the air at the moment the piece has thrown k1·x0 + x0_offset_m
+(eq. (28)'s correction of the pre-blow throw, so calibration moves the blow as well as the landing), less the
 belt's travel during `nozzles.open_latency_s` plus half a PLC scan (the PLC opens at the first
 scan at or past the pulse). The coil time `blow_s` is the planned air time t_q (`air_s`) plus
 open − close latency, less half a scan: the PLC closes at the first scan at or past it, so the air
@@ -137,7 +137,7 @@ class Planner:
         target = cfg.geometry.target_m
         code, aspect = posture(a, b, h)
         m = mass(cfg, a, b, h)
-        x0 = model.k1 * model.x0(h)  # the pre-blow throw, corrected (eq. 28): where the air should come on
+        x0 = model.x0_corrected(h)  # the pre-blow throw, corrected (eq. 28): where the air should come on
         unreachable = model.xr_unblown(h) >= target
         with np.errstate(invalid="ignore", divide="ignore"):
             f_star = model.force_for(h, m, nz.default_blow_s, target)

@@ -47,6 +47,7 @@ class RefLine:
     cols: int
     close_latency: float = 0.0
     scan: float = 0.0
+    x0_offset: float = 0.0
 
     @classmethod
     def from_config(cls, cfg) -> "RefLine":
@@ -58,22 +59,23 @@ class RefLine:
             if not (1.0 <= v0 < 2.8):
                 raise ValueError("eq. (4) needs 1 <= v0 < 2.8")
             theta = n.angle_base_deg + n.angle_slope_deg_per_mps * (v0 - 1.0)
-        k1, k2, b1 = cfg.model.k1, cfg.model.k2, cfg.model.b1
-        table = sorted((r["speed_mps"], r["k1"], r["k2"], r["b1"]) for r in cfg.model.compensation)
+        k1, k2, b1, b0 = cfg.model.k1, cfg.model.k2, cfg.model.b1, cfg.model.x0_offset_m
+        table = sorted((r["speed_mps"], r["k1"], r["k2"], r["b1"], r.get("x0_offset_m", 0.0))
+                       for r in cfg.model.compensation)
         if table:  # linear in speed between the rows around v0, the end rows beyond them
             if v0 <= table[0][0]:
-                k1, k2, b1 = table[0][1:]
+                k1, k2, b1, b0 = table[0][1:]
             elif v0 >= table[-1][0]:
-                k1, k2, b1 = table[-1][1:]
+                k1, k2, b1, b0 = table[-1][1:]
             else:
                 lo, hi = next((r0, r1) for r0, r1 in zip(table, table[1:]) if r0[0] <= v0 <= r1[0])
                 w = (v0 - lo[0]) / (hi[0] - lo[0])
-                k1, k2, b1 = (lo[i] + w * (hi[i] - lo[i]) for i in (1, 2, 3))
+                k1, k2, b1, b0 = (lo[i] + w * (hi[i] - lo[i]) for i in (1, 2, 3, 4))
         return cls(v0, theta, geo.nozzle_length_m, geo.nozzle_axis_below_belt_m, geo.fall_height_m,
                    geo.target_m, cfg.material.gangue_density, cfg.material.volume_factor, n.bore_m,
                    n.pressure_pa, n.max_ports, n.min_blow_s, n.max_blow_s, n.default_blow_s,
                    n.open_latency_s, geo.camera_to_discharge_m, cfg.encoder.pulses_per_m,
-                   k1, k2, b1, n.grid_rows, n.grid_cols, n.close_latency_s, cfg.plc.scan_s)
+                   k1, k2, b1, n.grid_rows, n.grid_cols, n.close_latency_s, cfg.plc.scan_s, b0)
 
     # -- forward, one gangue ---------------------------------------------------------------
     @property
@@ -99,7 +101,7 @@ class RefLine:
         return vp * fall_time
 
     def xr(self, h: float, m: float, force: float, t: float) -> float:
-        return self.k1 * self.x0(h) + self.k2 * self.xq(h, m, force, t) + self.b1
+        return self.k1 * self.x0(h) + self.x0_offset + self.k2 * self.xq(h, m, force, t) + self.b1
 
     # -- the plan of one gangue ------------------------------------------------------------
     def plan(self, a: float, b: float, h: float, x_m: float, encoder: int, steps: int = 400) -> dict:
@@ -145,7 +147,7 @@ class RefLine:
             saturated = t_star < self.t_min or t_star > self.t_max
             blow = min(max(t_star, self.t_min), self.t_max)
         i = round(n / (n + 1.0) * d)
-        x0 = self.k1 * self.x0(h)  # the air comes on where the corrected pre-blow throw ends
+        x0 = self.k1 * self.x0(h) + self.x0_offset  # the air comes on where the corrected pre-blow throw ends
         # the PLC opens at the first scan at or past the pulse: half a scan late on average
         lead = self.camera_to_discharge - x_m + x0 - self.v0 * (self.latency + self.scan / 2)
         # ... and closes at the first scan at or past the coil time: the air lasts blow + open − close

@@ -37,8 +37,8 @@ def test_eqs_29_to_31_by_hand(trials):
     proc = flexsort("calibrate", trials, "--pooled")
     assert proc.returncode == 0, proc.stderr
     got = json.loads(proc.stdout)
-    assert list(got) == ["k1", "k2", "b1"]
-    assert got == pytest.approx(HAND, rel=1e-6)
+    assert list(got) == ["k1", "k2", "b1", "x0_offset_m"]  # the paper's eq. (29): no offset
+    assert got == pytest.approx(HAND | {"x0_offset_m": 0.0}, rel=1e-6)
 
 
 def test_several_speeds_fit_one_row_each(trials):
@@ -49,8 +49,9 @@ def test_several_speeds_fit_one_row_each(trials):
     rows = json.loads(proc.stdout)["compensation"]
     k1, k2 = (0.8333333 + 0.85) / 2, 0.775
     b1 = ((0.71 - k1 * 0.36 - k2 * 0.50) + (0.65 - k1 * 0.40 - k2 * 0.40)) / 2
-    assert rows == [pytest.approx({"speed_mps": 1.4, "k1": k1, "k2": k2, "b1": b1}, rel=1e-6),
-                    pytest.approx({"speed_mps": 1.6, "k1": 0.9, "k2": 0.7, "b1": 0.09}, rel=1e-6)]
+    # (two and one trials: too few for the least-squares offset, so the ratios of eq. (29))
+    assert rows == [pytest.approx({"speed_mps": 1.4, "k1": k1, "k2": k2, "b1": b1, "x0_offset_m": 0}, rel=1e-6),
+                    pytest.approx({"speed_mps": 1.6, "k1": 0.9, "k2": 0.7, "b1": 0.09, "x0_offset_m": 0}, rel=1e-6)]
 
 
 def test_fit_reproduces_known_coefficients():
@@ -60,7 +61,10 @@ def test_fit_reproduces_known_coefficients():
     A = np.array([0.30, 0.35, 0.42, 0.38])
     B = np.array([0.40, 0.55, 0.61, 0.70])
     fit = fit_compensation(A, B, 0.85 * A, 0.764 * B, 0.85 * A + 0.764 * B + 0.00487)
-    assert fit == pytest.approx({"k1": 0.85, "k2": 0.764, "b1": 0.00487}, rel=1e-12)
+    assert fit == pytest.approx({"k1": 0.85, "k2": 0.764, "b1": 0.00487, "x0_offset_m": 0.0}, rel=1e-12)
+    # beyond the paper: an entry into the jet that does not scale with x0 is an offset, found exactly
+    aff = fit_compensation(A, B, 0.4 * A + 0.2, 0.764 * B, 0.4 * A + 0.2 + 0.764 * B + 0.00487, affine=True)
+    assert aff == pytest.approx({"k1": 0.4, "k2": 0.764, "b1": 0.00487, "x0_offset_m": 0.2}, rel=1e-9)
 
 
 def test_angles_table2_actual_row_gives_eq4():
@@ -115,7 +119,7 @@ def test_write_angles_into_nozzles(tmp_path):
 def test_write_creates_a_file_or_a_section(tmp_path, trials):
     new = tmp_path / "new.toml"
     assert flexsort("calibrate", trials, "--pooled", "--write", new).returncode == 0
-    assert tomllib.loads(new.read_text())["model"] == pytest.approx(HAND, rel=1e-6)
+    assert tomllib.loads(new.read_text())["model"] == pytest.approx(HAND | {"x0_offset_m": 0.0}, rel=1e-6)
     other = tmp_path / "other.toml"
     other.write_text("# my line\n[belt]\nspeed_mps = 1.2  # slow\n")
     assert flexsort("calibrate", trials, "--pooled", "--write", other).returncode == 0
@@ -123,7 +127,7 @@ def test_write_creates_a_file_or_a_section(tmp_path, trials):
     assert text.startswith("# my line\n[belt]\nspeed_mps = 1.2  # slow\n")
     data = tomllib.loads(text)
     assert data["belt"] == {"speed_mps": 1.2}
-    assert data["model"] == pytest.approx(HAND, rel=1e-6)
+    assert data["model"] == pytest.approx(HAND | {"x0_offset_m": 0.0}, rel=1e-6)
 
 
 def test_update_section_inserts_missing_keys_inside_the_section():

@@ -150,7 +150,7 @@ def test_config_show_json_is_the_effective_configuration():
     assert data["belt"]["speed_mps"] == 2.2 and data["belt"]["lanes"] == 6
     assert data["geometry"]["target_m"] == 1.2
     assert data["nozzles"]["angle_deg"] is None
-    assert data["model"] == {"k1": 0.85, "k2": 0.764, "b1": 0.00487, "compensation": []}
+    assert data["model"] == {"k1": 0.85, "k2": 0.764, "b1": 0.00487, "x0_offset_m": 0.0, "compensation": []}
 
 
 def test_config_show_text_loads_back(tmp_path):

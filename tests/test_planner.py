@@ -27,13 +27,13 @@ def random_line(rng: np.random.Generator, v0: float, fixed_angle: bool):
             f"nozzles.close_latency_s={rng.uniform(0, 0.008)}",
             f"plc.scan_s={rng.uniform(0.0005, 0.004)}",
             f"model.k1={rng.uniform(0.7, 1.0)}", f"model.k2={rng.uniform(0.6, 1.0)}",
-            f"model.b1={rng.uniform(-0.01, 0.01)}",
+            f"model.b1={rng.uniform(-0.01, 0.01)}", f"model.x0_offset_m={rng.uniform(-0.05, 0.05)}",
             f"encoder.pulses_per_m={rng.uniform(2000, 20000)}"]
     if fixed_angle:
         sets.append(f"nozzles.angle_deg={rng.uniform(20, 75)}")
     if rng.random() < 0.5:  # a per-speed table around v0 (or beyond it: held at its end)
         rows = ", ".join(f"{{speed_mps = {v}, k1 = {rng.uniform(0.7, 1.0)}, k2 = {rng.uniform(0.6, 1.0)}, "
-                         f"b1 = {rng.uniform(-0.01, 0.01)}}}" for v in sorted(rng.uniform(0.8, 3.0, 3)))
+                         f"b1 = {rng.uniform(-0.01, 0.01)}, x0_offset_m = {rng.uniform(-0.05, 0.05)}}}" for v in sorted(rng.uniform(0.8, 3.0, 3)))
         sets.append(f"model.compensation=[{rows}]")
     cfg = load_config(None, sets)
     unblown = RefLine.from_config(cfg).xr(0.0, 1.0, 0.0, 0.0)
