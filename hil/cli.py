@@ -73,7 +73,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     tr.add_argument("scenario", nargs="?", metavar="SCENARIO", help=scenario_help)
     add_config_args(tr)
     tr.add_argument("--out", metavar="TRIALS.csv", required=True, help="CSV to write ('-': stdout)")
-    tr.add_argument("--speed", type=_speed, action="append", metavar="V",
+    tr.add_argument("--speed", type=float, action="append", metavar="V",
                     help="belt speed of the trials in m/s (repeat for several; default 1.0 1.2 1.4 1.6)")
     tr.add_argument("--per-cell", type=int, default=3, metavar="N",
                     help="trials per belt speed × posture × size (default 3)")
@@ -180,21 +180,14 @@ def _num(v, nd: int = 4) -> str:
     return "-" if v is None else f"{v:.{nd}f}"
 
 
-def _speed(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be a belt speed > 0 m/s (got {text!r})")
-    return v
-
-
 def _trials(args: argparse.Namespace) -> int:
     from hil.trials import SPEEDS, trials, write_csv
 
     if args.per_cell < 1:
         raise UsageError("hil trials: --per-cell must be >= 1")
+    for v in args.speed or ():
+        if not (math.isfinite(v) and v > 0):
+            raise UsageError(f"hil trials: --speed must be a belt speed > 0 m/s (got {v})")
     cfg, _ = scenario_config(args)
     speeds = tuple(dict.fromkeys(args.speed)) if args.speed else SPEEDS
     rows = trials(cfg, args.per_cell, speeds)

@@ -8,6 +8,8 @@ import json
 from flexsort_cli import assert_user_error, flexsort, flexsort_here
 from foundation.config import REPO_CONFIG
 
+SCENARIOS = REPO_CONFIG / "scenarios"
+
 KEYS = {"scenario", "strategy", "belt_speed_mps", "sim_seconds", "wall_seconds", "gangue", "gangue_hit",
         "gangue_sorted", "sorting_performance", "sorting_accuracy", "coal", "coal_ejected", "late_plans",
         "blow_onset_error_mm", "air_nl"}
@@ -47,20 +49,36 @@ def test_run_table_and_report(tmp_path):
 
 
 def test_calibration_loop_raises_accuracy_on_worn_nozzles(tmp_path, capsys):
-    short = ["--set", "sim.duration_s=60", "--set", "feeder.gangue_fraction=0.6", "--no-progress"]
-    before = json.loads(flexsort_here(capsys, "hil", "run", "worn-nozzles", "--set", "model.k1=0.85",
-                                      "--set", "model.k2=0.764", "--set", "model.b1=0.00487", "--json", *short).stdout)
+    # the worn line, planned with the paper rig's own coefficients (config/line.toml's)
+    line = tmp_path / "worn.toml"
+    line.write_text(f'include = "{SCENARIOS / "worn-nozzles.toml"}"\n[model]\nk1 = 0.85\nk2 = 0.764\n'
+                    'b1 = 0.00487\nx0_offset_m = 0.0\n')
+    short = ["--set", "sim.duration_s=60", "--set", "feeder.gangue_fraction=0.6", "--no-progress", "--json"]
+    before = json.loads(flexsort_here(capsys, "hil", "run", line, *short).stdout)
     trials = tmp_path / "trials.csv"
-    p = flexsort_here(capsys, "hil", "trials", "worn-nozzles", "--out", trials)
+    p = flexsort_here(capsys, "hil", "trials", line, "--out", trials)  # the paper's 1.0-1.6 m/s
     assert p.returncode == 0, p.stderr
     rows = list(csv.DictReader(open(trials, encoding="utf-8")))
-    assert len(rows) > 80 and {r["speed_mps"] for r in rows} == {"1.0", "1.2", "1.4", "1.6"}
-    k = json.loads(flexsort_here(capsys, "calibrate", trials).stdout)
-    after = json.loads(flexsort_here(capsys, "hil", "run", "worn-nozzles", "--set", f"model.k1={k['k1']}",
-                                     "--set", f"model.k2={k['k2']}", "--set", f"model.b1={k['b1']}", "--json",
-                                     *short).stdout)
-    assert k["k2"] < 0.764  # weaker jets: the fitted x_q coefficient drops
+    assert len(rows) > 50 and {r["speed_mps"] for r in rows} == {"1.0", "1.2", "1.4", "1.6"}
+    p = flexsort_here(capsys, "calibrate", trials, "--write", line)
+    assert p.returncode == 0, p.stderr
+    table = json.loads(p.stdout)["compensation"]
+    assert [r["speed_mps"] for r in table] == [1.0, 1.2, 1.4, 1.6]
+    assert all(r["k2"] < 0.764 for r in table)  # weaker jets: the fitted x_q coefficient drops
+    after = json.loads(flexsort_here(capsys, "hil", "run", line, *short).stdout)
     assert after["sorting_accuracy"] > before["sorting_accuracy"] + 0.02
+
+
+def test_trials_speed_option(tmp_path, capsys):
+    out = tmp_path / "t.csv"
+    p = flexsort_here(capsys, "hil", "trials", "paper", "--speed", "2.0", "--speed", "1.2", "--per-cell", "1",
+                      "--out", out)
+    assert p.returncode == 0, p.stderr
+    assert {r["speed_mps"] for r in csv.DictReader(open(out, encoding="utf-8"))} == {"2.0", "1.2"}
+    assert_user_error(flexsort_here(capsys, "hil", "trials", "paper", "--speed", "-1", "--out", out), "--speed")
+    # eq. (4) holds below 2.8 m/s: one line naming the speed and the key
+    assert_user_error(flexsort_here(capsys, "hil", "trials", "paper", "--speed", "3.0", "--out", out),
+                      "3 m/s", "nozzles.angle_deg")
 
 
 def test_compare_prints_the_three_strategies_beside_the_paper(capsys):

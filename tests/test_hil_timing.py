@@ -81,11 +81,13 @@ def test_watchdog_closes_the_valves_while_the_host_hangs():
 
 def test_blow_onset_error_sits_at_its_floor_and_the_half_scan_compensation_centres_it():
     centred = metrics(run(cfg("sim.duration_s=25"), progress=False))
-    plain = metrics(run(cfg("sim.duration_s=25", "nozzles.open_latency_s=0.004"), progress=False))
+    # the planner adds half a scan to nozzles.open_latency_s: 3.5 ms here cancels it
+    plain = metrics(run(cfg("sim.duration_s=25", "nozzles.open_latency_s=0.0035"), progress=False))
     c = load_config(PAPER)
     floor = onset_floor_mm(c)
-    assert floor == pytest.approx((1.4 * 0.0005 + 1e-4 + 1.4 * 1e-4) * 1e3)
-    assert centred["blow_onset_error_mm"]["p99"] <= floor
+    # 1.5 counts + v·scan/2 + v·jitter + v·ripple·(scan + open latency + jitter)
+    assert floor == pytest.approx((1.5e-4 + 1.4 * 0.0005 + 1.4 * 1e-4 + 1.4 * 0.005 * (0.001 + 0.004 + 1e-4)) * 1e3)
+    assert centred["blow_onset_error_mm"]["max"] <= floor
     assert abs(centred["blow_onset_bias_mm"]) < 0.15
     # without the half scan in the planner's latency the FB's scan delay shows as a bias of v·scan/2
     assert plain["blow_onset_bias_mm"] == pytest.approx(0.7, abs=0.15)
