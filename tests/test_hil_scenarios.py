@@ -41,10 +41,12 @@ def test_every_scenario_has_a_readme_figure():
 
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_scenario_against_its_readme_figure(name):
-    cfg = load_config(REPO_CONFIG / "scenarios" / f"{name}.toml", [f"sim.duration_s={SHORT_S}"])
+    path = REPO_CONFIG / "scenarios" / f"{name}.toml"
+    short = min(SHORT_S, load_config(path).sim.duration_s)  # host-stall runs its own 40 s
+    cfg = load_config(path, [f"sim.duration_s={short}"])
     m = metrics(run(cfg, name, progress=False))
     want = FIGURES[name]
-    assert m["gangue"] > 150
+    assert m["gangue"] > 80
     assert m["sorting_performance"] == pytest.approx(want["performance"], abs=TOLERANCE), m
     assert m["sorting_accuracy"] == pytest.approx(want["accuracy"], abs=TOLERANCE), m
     assert m["late_plans"] == want["late"]
@@ -90,23 +92,25 @@ def test_independent_audit_of_a_report(tmp_path):
 
 
 def test_commissioning_loop_through_the_cli(tmp_path):
-    """README "Calibration loop" on the 2 cm mounting error: trials at the line's speed,
-    calibrate --write, run; the fit moves the fire pulse downstream and the run improves."""
+    """README "Calibration loop" on the 2.5 m/s line: trials at its speed, calibrate --write, run;
+    `hil run FILE` and `plan --config FILE` both use what was written."""
     line = tmp_path / "line.toml"
-    line.write_text(f'include = "{REPO_CONFIG / "scenarios" / "mount-2cm.toml"}"\n[sim]\nduration_s = {SHORT_S}\n')
+    scenario = REPO_CONFIG / "scenarios" / "belt-2.5.toml"
+    line.write_text(f'include = "{scenario}"\n[sim]\nduration_s = {SHORT_S}\n')
     before = json.loads(flexsort("hil", "run", line, "--json", "--no-progress").stdout)
     trials = tmp_path / "t.csv"
-    assert flexsort("hil", "trials", line, "--speed", "1.4", "--per-cell", "4", "--out", trials).returncode == 0
+    assert flexsort("hil", "trials", line, "--speed", "2.5", "--per-cell", "4", "--out", trials).returncode == 0
     proc = flexsort("calibrate", trials, "--write", line)
     assert proc.returncode == 0, proc.stderr
     fit = json.loads(proc.stdout)
     assert set(fit) == {"k1", "k2", "b1", "x0_offset_m"}
+    assert load_config(line).model.x0_offset_m == fit["x0_offset_m"]
     after = json.loads(flexsort("hil", "run", line, "--json", "--no-progress").stdout)
-    assert after["sorting_performance"] >= before["sorting_performance"] + 0.01
+    assert after["sorting_performance"] >= before["sorting_performance"] + 0.05
     assert after["sorting_performance"] >= 0.97 and after["sorting_accuracy"] >= 0.95
     assert after["late_plans"] == 0
-    # the planner uses the file: `plan --config` fires later than the line's estimate alone
+    # the planner uses the file: `plan --config` fires the same gangue elsewhere than before
     det = '{"id": 1, "lane": 0, "class": "gangue", "a_m": 0.08, "b_m": 0.08, "h_m": 0.05, "x_m": 0.0, "encoder": 0}\n'
     new = json.loads(flexsort("plan", "--config", line, stdin=det).stdout)
-    old = json.loads(flexsort("plan", "--config", REPO_CONFIG / "scenarios" / "mount-2cm.toml", stdin=det).stdout)
-    assert new["fire_pulse"] > old["fire_pulse"] + 100  # > 1 cm of belt later
+    old = json.loads(flexsort("plan", "--config", scenario, stdin=det).stdout)
+    assert abs(new["fire_pulse"] - old["fire_pulse"]) > 100  # > 1 cm of belt
