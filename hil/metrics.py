@@ -135,7 +135,7 @@ SUMMARY_ROWS = [
 
 def summary(m: dict) -> str:
     """A readable table of one run's metrics."""
-    def fmt(v, f):
+    def fmt(v: float | None, f: str) -> str:
         return "-" if v is None else f.format(v)
 
     o = m["blow_onset_error_mm"]

@@ -89,10 +89,10 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
             landing[down_now] = landed_x(x[down_now], z[down_now], xn[down_now], zn[down_now], z_land[down_now])
             flying &= ~down_now
         for i, (ts, xs, zs) in traced.items():
-            if flying[i]:
-                ts.append(tau + dt), xs.append(float(xn[i])), zs.append(float(zn[i]))
-            elif down_now[i]:
-                ts.append(tau + dt), xs.append(float(landing[i])), zs.append(float(z_land[i]))
+            if flying[i] or down_now[i]:
+                ts.append(tau + dt)
+                xs.append(float(xn[i] if flying[i] else landing[i]))
+                zs.append(float(zn[i] if flying[i] else z_land[i]))
         x = np.where(flying, xn, x)
         z = np.where(flying, zn, z)
         tau += dt

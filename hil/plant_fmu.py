@@ -67,7 +67,7 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
     dvx, dvz = np.zeros(n), np.zeros(n)
     jet_x = np.full(n, np.nan)
     axis_x = np.full(n, np.nan)
-    traced = {int(i): ([], [], []) for i in trace if 0 <= i < n}
+    traced: dict[int, tuple[list[float], list[float], list[float]]] = {int(i): ([], [], []) for i in trace if 0 <= i < n}
     nxt = 0
 
     def begin(k: int, i: int) -> None:

@@ -92,7 +92,7 @@ def axis_crossing(arr: Array, x: np.ndarray, z: np.ndarray, xn: np.ndarray, zn: 
     return np.where(crossed, x + frac * (xn - x), np.nan)
 
 
-def _overlap(c1, h1, c2, h2):
+def _overlap(c1: np.ndarray, h1: np.ndarray | float, c2: np.ndarray, h2: np.ndarray | float) -> np.ndarray:
     """Length of [c1 ± h1] ∩ [c2 ± h2] (broadcasting)."""
     return np.maximum(np.minimum(c1 + h1, c2 + h2) - np.maximum(c1 - h1, c2 - h2), 0.0)
 
@@ -196,7 +196,7 @@ def _mean_ramp(t0: np.ndarray, t1: np.ndarray, start: np.ndarray, length: float)
     return np.nan_to_num(m, nan=0.0)
 
 
-def ramp(j: Jets, act: np.ndarray, tau, dt) -> np.ndarray:
+def ramp(j: Jets, act: np.ndarray, tau: float | np.ndarray, dt: float | np.ndarray) -> np.ndarray:
     """(len(act), K): the mean of each blow's rise-and-fall over the step [tau, tau + dt]; the
     rise starts at air on, the fall ends at air off."""
     t0 = np.reshape(np.asarray(tau, dtype=float), (-1, 1))
@@ -206,7 +206,8 @@ def ramp(j: Jets, act: np.ndarray, tau, dt) -> np.ndarray:
     return np.maximum(up - down, 0.0)
 
 
-def jet_force(j: Jets, act: np.ndarray, x: np.ndarray, z: np.ndarray, tau, dt) -> np.ndarray:
+def jet_force(j: Jets, act: np.ndarray, x: np.ndarray, z: np.ndarray, tau: float | np.ndarray,
+              dt: float | np.ndarray) -> np.ndarray:
     """Mean force (N, along the jet axis) of every blow on the pieces of rows `act` at centres
     (x, z), over the step [tau, tau + dt] (s since each left the edge; scalars or one per row)."""
     arr = j.arr

@@ -54,7 +54,7 @@ def trials(cfg: Config, per_cell: int = 3, speeds: Iterable[float] = SPEEDS, siz
         _, a, b, h = boxes(c, rng, size, posture)
         n = len(cells)
         noisy = [x * (1 + c.vision.size_sigma * rng.standard_normal(n)) for x in (a, b, h)]
-        plans = Planner(c).plan(*noisy, np.zeros(n), np.zeros(n, dtype=np.int64))
+        plans = Planner(c).plan(noisy[0], noisy[1], noisy[2], np.zeros(n), np.zeros(n, dtype=np.int64))
         ok = np.array([e is None for e in plans.error])
         pl = c.plant
         rho = pl.gangue_density * (1 + pl.density_sigma * rng.standard_normal(n))

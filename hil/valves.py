@@ -25,7 +25,7 @@ _CHOKE = math.sqrt(_GAMMA / (_R_AIR * _T_SUPPLY)) * (2 / (_GAMMA + 1)) ** ((_GAM
 DISCHARGE_COEFFICIENT = 0.8  # of a short sharp-edged nozzle bore (ISO 6358-like flow tests give 0.6-0.85)
 
 
-def normal_litres_per_port_s(cfg: Config, pressure_pa):
+def normal_litres_per_port_s(cfg: Config, pressure_pa: np.ndarray) -> np.ndarray:
     """Air one open port draws at gauge supply pressure `pressure_pa` (NL/s; scalar or array)."""
     area = math.pi * cfg.nozzles.bore_m ** 2 / 4
     mdot = DISCHARGE_COEFFICIENT * area * (pressure_pa + _P_ATM) * _CHOKE
@@ -101,14 +101,14 @@ class ValveBank:
         """Ports that blew over the same interval, grouped into one blow each, at the supply
         pressure drooped by its open ports."""
         groups: dict[tuple[int, int, int], int] = {}
-        for lane, port, on, off in self._segments:
-            key = (lane, on, off)
-            groups[key] = groups.get(key, 0) | (1 << port)
+        for seg in self._segments:
+            key = (seg[0], seg[2], seg[3])  # lane, on, off
+            groups[key] = groups.get(key, 0) | (1 << seg[1])
         keys = sorted(groups, key=lambda k: (k[1], k[0]))
-        lane = np.array([k[0] for k in keys], dtype=np.int64)
-        on = np.array([k[1] for k in keys], dtype=np.int64)
-        off = np.array([k[2] for k in keys], dtype=np.int64)
+        lanes = np.array([k[0] for k in keys], dtype=np.int64)
+        on_us = np.array([k[1] for k in keys], dtype=np.int64)
+        off_us = np.array([k[2] for k in keys], dtype=np.int64)
         mask = np.array([groups[k] for k in keys], dtype=np.int64)
         n_open = np.array([bin(m).count("1") for m in mask.tolist()], dtype=float)
         pressure = self.supply_pa * (1.0 - self.droop * n_open / self.ports)
-        return Blows(lane, mask, on, off, pressure)
+        return Blows(lanes, mask, on_us, off_us, pressure)

@@ -49,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
     if (args.trials is None) == (args.angles is None):
         raise UsageError("calibrate: give either TRIALS.csv or --angles ANGLES.csv")
     try:
+        values: dict
         if args.angles is not None:
             values = fit_angles(args.angles, args.speed_column, args.angle_column)
             section = "nozzles"
@@ -61,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
             if section == "model" and "compensation" in values:
                 write_table(args.write, "model", "compensation", values["compensation"], check=check)
             elif section == "model":
-                scalars = dict(values)
+                scalars: dict[str, object] = dict(values)
                 if _inherits_table(args.write):
                     scalars["compensation"] = []  # an included file's table would override the scalars
                 write_section(args.write, "model", scalars, check=check, drop_table="compensation")
