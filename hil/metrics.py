@@ -152,6 +152,6 @@ def summary(m: dict) -> str:
     }
     rows = [("scenario", m["scenario"] or "-")]
     for label, key, f in SUMMARY_ROWS:
-        rows.append((label, special[label] if key is None else fmt(m[key], f)))
+        rows.append((label, special[label] if key is None else fmt(m[key], f or "{}")))
     width = max(len(r[0]) for r in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
