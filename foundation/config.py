@@ -358,5 +358,6 @@ def keys_markdown() -> str:
     rows = ["| key | type | default | meaning |", "|---|---|---|---|"]
     for k in schema().values():
         default = "unset" if k.default is None else json.dumps(k.default)
-        rows.append(f"| `{k.path}` | {'array of tables' if k.parse else k.type.__name__} | {default} | {k.doc} |")
+        kind = "array of tables" if k.parse is not None else k.type.__name__
+        rows.append(f"| `{k.path}` | {kind} | {default} | {k.doc} |")
     return "\n".join(rows)
