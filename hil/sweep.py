@@ -184,6 +184,7 @@ def run_sweep(sweep: Sweep, out: Path, executor: ExecutorSpec, *, resume: bool =
     base = base_config(sweep)
     grid = cells(sweep, int(base.sim.seed))
     tasks: list[Task] = [(cell_config(sweep, c), sweep.name) for c in grid]  # every cell checked before any runs
+    _check_out(sweep, out, resume)
     with Executor(executor) as ex:
         return _sweep_on(ex, sweep, out, base, grid, tasks, resume, progress)
 
@@ -195,7 +196,6 @@ def _sweep_on(ex: Executor, sweep: Sweep, out: Path, base: Config, grid: list[Ce
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise UsageError(f"hil sweep: cannot create {out}: {e.strerror or e}") from None
-    _check_out(sweep, out, resume)
     keys = [a.key for a in sweep.axes] + [SEED_COLUMN]
     log, timing = RowLog(out / "sweep.csv", keys), RowLog(out / "timing.csv", keys)
     if resume:
