@@ -323,3 +323,38 @@ def test_progress_bar_with_time_left_only_when_asked_or_on_a_terminal(tmp_path: 
     p = flexsort("hil", *base[1:], "--out", tmp_path / "b")  # stderr is a pipe: no bar
     assert p.returncode == 0, p.stderr
     assert "\r" not in p.stderr and "2/2" not in p.stderr
+
+
+def test_envelope_band_notes_and_a_third_axis(tmp_path: Path) -> None:
+    """The envelope on made-up rows whose answer is known: a lower edge, a limit, a value that
+    passes again above it; one set of plots per value of the third axis."""
+    from hil.sweep_plots import write_plots
+    from hil.sweep_spec import Axis, Sweep
+    from hil.sweep_summary import envelope_rows, per_cell
+
+    sweep = Sweep(None, "made-up", axes=[Axis("a.x", ("1", "2")), Axis("b.y", ("10", "20", "30", "40", "50")),
+                                         Axis("c.z", ("p", "q"))])
+    perf = {"10": 0.90, "20": 0.99, "30": 0.98, "40": 0.96, "50": 0.99}  # passes 20-30, fails 40, again at 50
+    rows = []
+    for x in ("1", "2"):
+        for y, p in perf.items():
+            for z in ("p", "q"):
+                for seed, dp in (("1", 0.0), ("2", -0.001 if x == "1" else -0.02)):
+                    rows.append({"a.x": x, "b.y": y, "c.z": z, "seed": seed, "sorting_performance": str(round(p + dp, 4)),
+                                 "sorting_accuracy": "0.99", "coal_ejected_fraction": "0.0",
+                                 "blow_onset_error_mm_p99": "1.0", "blow_onset_floor_mm": "0.9"})
+    stats = per_cell(sweep, rows)
+    _, env = envelope_rows(sweep, stats)
+    assert [(r["c.z"], r["a.x"]) for r in env] == [("p", "1"), ("p", "2"), ("q", "1"), ("q", "2")]
+    one = env[0]  # x = 1: the worst of the seeds is 0.001 under the table
+    assert (one["b.y_min"], one["b.y_max"], one["b.y_first_failing"]) == ("20", "30", "40")
+    assert one["limited_by"] == "sorting_performance"
+    assert one["sorting_performance_worst_at_failing"] == pytest.approx(0.959)
+    assert "fails below 20" in one["note"] and "passes again at 50" in one["note"]
+    two = env[1]  # x = 2: seed 2 is 0.02 under: 0.97 at 20, 0.96 at 30 -> only 20 passes
+    assert (two["b.y_min"], two["b.y_max"], two["b.y_first_failing"]) == ("20", "20", "30")
+    files = write_plots(sweep, stats, tmp_path)
+    assert sorted(f.name for f in files) == sorted(f"{n}__c.z={z}.png" for n in ("performance", "accuracy",
+                                                                                  "onset_p99", "envelope")
+                                                   for z in ("p", "q"))
+    assert "c.z=q" in Image.open(tmp_path / "envelope__c.z=q.png").info["Title"]
