@@ -2,11 +2,13 @@
 and how the host talks to the PLC."""
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from foundation.errors import ConfigError
 from foundation.config import Config, key, positive, section, validator
 
 
-def _between(lo: int, hi: int):
+def _between(lo: int, hi: int) -> Callable[[int], str | None]:
     def check(v: int) -> str | None:
         return None if lo <= v <= hi else f"must be within [{lo}, {hi}]"
 
@@ -21,7 +23,7 @@ class Plc:
     watchdog_s: float = key(0.5, "all valves off when the host heartbeat has not changed for this long (s)", positive)
     ring_capacity: int = key(128, "plan ring entries in the data block (host writes, PLC takes)", _between(1, 4096))
     fire_log_capacity: int = key(256, "fire-log records in the data block (a ring the PLC overwrites)", _between(1, 4096))
-    pending_capacity: int = key(128, "pending-table slots of the function block (taken entries waiting or blowing)", _between(1, 1024))
+    pending_capacity: int = key(128, "pending-table slots of the function block (taken entries waiting or blowing; kept in the data block)", _between(1, 1024))
     late_tolerance_s: float = key(0.002, "an entry reached later than this plus one scan after its pulse is skipped as late, never fired (s of belt travel; the PLC compares ceil((late_tolerance_s + scan_s)·belt.speed_mps·encoder.pulses_per_m) pulses)", positive)
     max_duration_s: float = key(0.1, "the function block clamps every blow to this duration (s)", positive)
     db_number: int = key(100, "S7 data-block number, when the s7:// URL has no db=", _between(1, 65535))
@@ -30,6 +32,7 @@ class Plc:
     reconnect_timeout_s: float = key(5.0, "the host retries a lost PLC connection this long before it gives up (s)", positive)
     timeout_s: float = key(1.0, "timeout of one protocol request (s)", positive)
     poll_s: float = key(0.01, "fire-log polling period of `plc download --wait` and `serve` (s)", positive)
+    simulate_encoder: bool = key(False, "the program of `plc export --lang openplc` advances its own encoder at belt.speed_mps·encoder.pulses_per_m from its clock instead of reading %IW0/%IW1 (running without hardware)")
 
 
 @validator
