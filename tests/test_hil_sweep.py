@@ -37,7 +37,7 @@ def local_sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-def test_sweep_csv_has_the_grid_and_every_scalar_of_hil_run(local_sweep: Path, capsys) -> None:
+def test_sweep_csv_has_the_grid_and_every_scalar_of_hil_run(local_sweep: Path, capsys: pytest.CaptureFixture[str]) -> None:
     import json
 
     rows = _rows(local_sweep / "sweep.csv")
@@ -251,7 +251,7 @@ def test_resume_after_sigkill_runs_each_cell_once(tmp_path: Path) -> None:
     assert (whole / "sweep.csv").read_bytes() == csv_path.read_bytes()
 
 
-def test_a_failed_cell_is_reported_and_the_others_go_on(tmp_path: Path, capsys) -> None:
+def test_a_failed_cell_is_reported_and_the_others_go_on(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "failing"
     p = flexsort_here(capsys, "hil", "sweep", "paper", "--values", "plant.model=native,fmu", "--values",
                       "belt.speed_mps=1.3,1.4", "--set", "plant.fmu_path=/nonexistent/line.fmu",
@@ -268,7 +268,7 @@ def test_a_failed_cell_is_reported_and_the_others_go_on(tmp_path: Path, capsys) 
     assert "2 runs failed" in p.stdout
 
 
-def test_sweep_file(tmp_path: Path, capsys) -> None:
+def test_sweep_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     f = tmp_path / "mine.toml"
     f.write_text('scenario = "paper"\nseeds = 1\nset = ["sim.duration_s=3"]\nperformance_min = 0.5\n'
                  '[[axis]]\nkey = "vision.latency_s"\nrange = [0.02, 0.04, 2]\n'
@@ -303,18 +303,18 @@ def test_sweep_file(tmp_path: Path, capsys) -> None:
     (["--vary", "belt.speed_mps=1:2:3", "--vary", "belt.speed_mps=1:2:2"], ["belt.speed_mps", "twice"]),
     ([], ["nothing to vary"]),
 ])
-def test_bad_input_is_one_line(args: list[str], words: list[str], tmp_path: Path, capsys) -> None:
+def test_bad_input_is_one_line(args: list[str], words: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert_user_error(flexsort_here(capsys, "hil", "sweep", "paper", "--out", tmp_path / "x", *args), *words)
     assert not (tmp_path / "x" / "sweep.csv").exists()
 
 
-def test_no_scheduler_is_one_line(tmp_path: Path, capsys) -> None:
+def test_no_scheduler_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     p = flexsort_here(capsys, "hil", "sweep", "paper", "--vary", "belt.speed_mps=1.3:1.4:2", "--set",
                       "sim.duration_s=2", "--out", tmp_path / "x", "--executor", f"dask://127.0.0.1:{_free_port()}")
     assert_user_error(p, "dask://127.0.0.1", "no Dask scheduler")
 
 
-def test_progress_bar_with_time_left_only_when_asked_or_on_a_terminal(tmp_path: Path, capsys) -> None:
+def test_progress_bar_with_time_left_only_when_asked_or_on_a_terminal(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     base = ["hil", "sweep", "paper", "--vary", "belt.speed_mps=1.3:1.4:2", "--set", "sim.duration_s=2"]
     p = flexsort_here(capsys, *base, "--out", tmp_path / "a", "--progress")
     assert p.returncode == 0, p.stderr
