@@ -47,15 +47,18 @@ def ids_texts(ids: list[Any]) -> list[str]:
     """json.dumps of each id; in bulk when all of them are integers."""
     if set(map(type, ids)) == {int}:
         return int_texts(ids)
-    return list(map(dumps, ids))
+    return list(map(value_text, ids))
 
 
 def error_line(line_no: int, message: str, ident: Any = None, has_id: bool = False) -> str:
     """`{"id" (when the line had one), "line", "error"}` as json.dumps writes it."""
-    record: dict[str, Any] = {"id": ident} if has_id else {}
-    record["line"] = int(line_no)
-    record["error"] = message
-    return dumps(record)
+    text = f'"line": {int(line_no)}, "error": {dumps(message)}}}'
+    return ('{"id": ' + value_text(ident) + ", " if has_id else "{") + text
+
+
+def value_text(v: Any) -> str:
+    """json.dumps(v); quicker for an integer (json.dumps takes its slow path for one)."""
+    return int.__repr__(v) if type(v) is int else dumps(v)
 
 
 def coal_line(ident: Any, lane: int) -> str:

@@ -2,11 +2,11 @@
 planned gangue, the error line for each that could not be planned (README "### `flexsort plan`").
 
 The fields, their order and their kinds come from `Plans.record`, so the lines follow the
-planner; the texts are made a column at a time (host.json_text) and joined row by row."""
+planner. The texts are made a kind at a time (all float fields in one call of host.json_text,
+all integer fields in another) and joined row by row."""
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from itertools import repeat
 from typing import Any
 
@@ -22,21 +22,29 @@ _POSTURE = tuple(dumps(p) for p in POSTURES)
 
 def plan_texts(plans: Plans, ident: list[Any], lane: list[int], line_no: list[int]) -> list[str]:
     """The out line of each of the n plans, given each row's id, lane and line number."""
-    n = len(ident)
-    pieces: list[Iterable[str]] = [repeat('{"id": '), ids_texts(ident), repeat(', "lane": '),
-                                   int_texts(lane)]
-    text = ""  # the text since the last column: keys, and the values one for the whole batch
-    for name, value in plans.record(0).items():
-        column = getattr(plans, name)
-        text += f", {dumps(name)}: "
-        if np.ndim(column) == 0:  # one value for the whole batch (theta_deg)
-            text += dumps(value)
-            continue
-        pieces += [repeat(text), _texts_of(value)(np.asarray(column))]
-        text = ""
+    record = plans.record(0)
+    per_row = [name for name in record if np.ndim(getattr(plans, name))]  # the others: one value for all
+    floats = [name for name in per_row if type(record[name]) is float]
+    ints = [name for name in per_row if type(record[name]) is int]
+    float_block = np.array([getattr(plans, name) for name in floats], dtype=float)
+    int_block = np.array([getattr(plans, name) for name in ints], dtype=np.int64)
+    columns = {"id": ids_texts(ident), "lane": int_texts(lane),
+               **_blocks(floats, float_texts(float_block.ravel())),
+               **_blocks(ints, int_texts(int_block.ravel().tolist())),
+               **{name: _texts_of(record[name], getattr(plans, name))
+                  for name in per_row if name not in floats and name not in ints}}
+    pieces: list[Iterable[str]] = []
+    text = "{"  # the text since the last column: keys, and the values one for the whole batch
+    for name in ("id", "lane", *record):
+        text += ("" if name == "id" else ", ") + dumps(name) + ": "
+        if name in columns:
+            pieces += [repeat(text), columns[name]]
+            text = ""
+        else:
+            text += dumps(record[name])
     pieces.append(repeat(text + "}"))
     texts = list(map("".join, zip(*pieces)))
-    for k in _needs_dumps(plans, n):
+    for k in _needs_dumps(plans, record, float_block):
         if plans.error[k] is not None:
             texts[k] = error_line(line_no[k], plans.error[k], ident[k], True)
         else:  # a value json writes as NaN or Infinity: let json write it
@@ -44,28 +52,26 @@ def plan_texts(plans: Plans, ident: list[Any], lane: list[int], line_no: list[in
     return texts
 
 
-def _texts_of(example: Any) -> Callable[[np.ndarray], list[str]]:
-    """How to write a column whose record value looks like `example`."""
+def _blocks(names: list[str], texts: list[str]) -> dict[str, list[str]]:
+    """The texts of a (fields × rows) block, raveled, as one list per field."""
+    n = len(texts) // len(names) if names else 0
+    return {name: texts[f * n:(f + 1) * n] for f, name in enumerate(names)}
+
+
+def _texts_of(example: Any, column: np.ndarray) -> list[str]:
+    """The texts of a column whose record value is like `example`: a flag, or the posture."""
     if isinstance(example, bool):
-        return lambda c: list(map(_BOOL.__getitem__, c.tolist()))
-    if isinstance(example, int):
-        return lambda c: int_texts(c.tolist())
-    if isinstance(example, float):
-        return float_texts
+        return list(map(_BOOL.__getitem__, np.asarray(column).tolist()))
     if isinstance(example, str):  # the posture, coded by its index in POSTURES
-        return lambda c: list(map(_POSTURE.__getitem__, c.tolist()))
+        return list(map(_POSTURE.__getitem__, np.asarray(column).tolist()))
     raise TypeError(f"no JSON text for a plan field like {example!r}")
 
 
-def _needs_dumps(plans: Plans, n: int) -> list[int]:
-    """Rows the template cannot write: an error, or a float field that is not finite."""
-    bad = np.zeros(n, dtype=bool)
-    for name, value in plans.record(0).items():
-        column = getattr(plans, name)
-        if isinstance(value, float):
-            if np.ndim(column) == 0:
-                bad |= not math.isfinite(float(column))
-            else:
-                bad |= ~np.isfinite(column)
-    bad |= np.fromiter((e is not None for e in plans.error), dtype=bool, count=n)
+def _needs_dumps(plans: Plans, record: dict[str, Any], float_block: np.ndarray) -> list[int]:
+    """Rows the joined texts cannot stand for: an error, or a float field that is not finite."""
+    bad = ~np.isfinite(float_block).all(axis=0) if float_block.size else np.zeros(len(plans.error), bool)
+    scalars = [v for name, v in record.items() if type(v) is float and not np.ndim(getattr(plans, name))]
+    if not np.isfinite(scalars).all():
+        bad[:] = True
+    bad |= np.fromiter((e is not None for e in plans.error), dtype=bool, count=len(plans.error))
     return np.flatnonzero(bad).tolist()
