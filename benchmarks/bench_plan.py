@@ -34,6 +34,9 @@ from host.planner import Planner  # noqa: E402
 from reference_planner import RefLine, plan_line  # noqa: E402
 
 
+PACKAGES = ("foundation", "host", "plc_logic", "hil")
+
+
 def detections(n: int, seed: int = 1, mixed: bool = True) -> list[str]:
     """n detection lines: 75 % gangue, 20 % coal, 5 % bad lines (not `mixed`: all gangue)."""
     rng = np.random.default_rng(seed)
@@ -137,7 +140,9 @@ def main() -> int:
             planner.plan_lines(raw[k:min(k + 16384, (r + 1) * step_m)])
         mem = Took(mem.wall + time.perf_counter() - t, mem.cpu + time.process_time() - c)
         n_mem += step_m
-    # 2. the real command over a file (median of 3), and its start-up alone
+    # 2. the real command over a file (median of 3), and its start-up alone, its modules
+    # byte-compiled first as an installed package's are (PYTHONDONTWRITEBYTECODE may be set)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", *PACKAGES], cwd=ROOT, check=True)
     with tempfile.TemporaryDirectory() as tmp:
         path, out_path = os.path.join(tmp, "in.jsonl"), os.path.join(tmp, "out.jsonl")
         with open(path, "w") as f:
