@@ -16,7 +16,7 @@ from foundation.config import load_config
 from host.download import Downloader
 from host.transport import open_transport
 from plc_logic.layout import S7_TYPES, Layout
-from plc_logic.pty_link import PtyLink
+from support.pty_link import PtyLink
 
 CFG = load_config()
 LAYOUT = Layout.from_config(CFG)

@@ -15,7 +15,7 @@ from host.download import Downloader, DownloadError, RingFullError
 from host.transport import TransportError, UrlError, open_transport, parse_url
 from plc_logic.codec import Codec
 from plc_logic.layout import HOST, PLC, S7_TYPES, Layout
-from plc_logic.pty_link import PtyLink
+from support.pty_link import PtyLink
 from plc_servers import PATTERN, CuttingRelay, modbus_db, plc_image, s7_db
 
 CFG = load_config().with_values({"plc.ring_capacity": 40, "plc.ring_full_timeout_s": 0.3,
