@@ -46,6 +46,23 @@ def _quick_load(line: bytes | str) -> Any:
         return UNREAD
 
 
+_BIG = 2.0 ** 63
+
+
+def read_alike(obj: Any, names: Sequence[str]) -> bool:
+    """Whether json.loads gives the same values for `names` as orjson gave in `obj` (an object
+    orjson decoded). They differ only where orjson read an integer beyond 64 bits, which it
+    reads as a float: a float that large, or a container, may be one."""
+    if obj is UNREAD:
+        return False
+    if type(obj) is not dict:
+        return True
+    for v in map(obj.get, names):
+        if isinstance(v, (list, dict)) or isinstance(v, float) and not -_BIG < v < _BIG:
+            return False
+    return True
+
+
 def loads(line: bytes | str) -> Any:
     """json.loads(line), or NotJSON saying what is wrong with it."""
     try:

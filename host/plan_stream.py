@@ -4,9 +4,10 @@ One out line per non-blank in line, in order. A line that cannot be planned gets
 `{"id" (when known), "line": N, "error": "..."}` and the stream goes on.
 
 A batch is planned a column at a time: the lines are decoded by orjson, the plain lines are
-checked in bulk (host.bulk_checks), every other line is decoded again by json.loads and checked
-on its own (host.detection_checks), which words its error; the gangue are planned as one batch
-and written a column at a time (host.plan_text). The output is the same either way
+checked in bulk (host.bulk_checks), every other line is checked on its own
+(host.detection_checks), which words its error (decoded again by json.loads where orjson refused
+it or may have read it otherwise); the gangue are planned as one batch and written a column at a
+time (host.plan_text). The output is the same either way
 (`fast=False` takes every line the careful way; tests/test_plan_stream.py compares the two).
 """
 from __future__ import annotations
@@ -19,13 +20,14 @@ from typing import IO, Any
 import numpy as np
 
 from host.bulk_checks import BulkChecks, Rows
-from host.detection_checks import BadLine, Gangue, Validator
-from host.json_lines import NotJSON, loads, quick_loads
+from host.detection_checks import GANGUE_FIELDS, BadLine, Gangue, Validator
+from host.json_lines import UNREAD, NotJSON, loads, quick_loads, read_alike
 from host.json_text import coal_line, error_line
 from host.plan_text import plan_texts
 from host.planner import Planner
 
 _BATCH = 4096  # lines planned as one batch at most: a few thousand stay in the CPU's caches
+_CHECKED_EXACTLY = ("id", "class", *GANGUE_FIELDS)  # the values the careful checks read
 
 
 @dataclass
@@ -56,40 +58,43 @@ class LinePlanner:
         if self.fast:
             rows, careful = self._bulk(lines, out)
         else:
-            rows, careful = Rows(), [k for k, line in enumerate(lines) if line.strip()]
+            rows, careful = Rows(), {k: UNREAD for k, line in enumerate(lines) if line.strip()}
         rows.extend(self._careful(lines, careful, first, out))
         if len(rows):
             for slot, text in zip(rows.slot, self._plan_rows(rows, first)):
                 out[slot] = text
         return [text for text in out if text is not None]
 
-    def _bulk(self, lines: Sequence[bytes | str], out: list[str | None]) -> tuple[Rows, list[int]]:
+    def _bulk(self, lines: Sequence[bytes | str],
+              out: list[str | None]) -> tuple[Rows, dict[int, Any]]:
         """The plain lines checked in bulk: coal answered in `out`, gangue as rows to plan; the
-        indices of the lines to check the careful way."""
+        lines to check the careful way, by index, each with its orjson object where json would
+        read the same (else UNREAD)."""
         objs = quick_loads(lines)
         gangue, coal, careful = self.bulk.sort(objs)
         answers, odd_coal = self.bulk.coal(objs, coal)
         for k, text in answers.items():
             out[k] = text
         rows, odd_gangue = self.bulk.gangue(objs, gangue)
-        return rows, careful + odd_coal + odd_gangue
+        return rows, {k: objs[k] if read_alike(objs[k], _CHECKED_EXACTLY) else UNREAD
+                      for k in careful + odd_coal + odd_gangue}
 
-    def _careful(self, lines: Sequence[bytes | str], careful: list[int], first: int,
+    def _careful(self, lines: Sequence[bytes | str], careful: dict[int, Any], first: int,
                  out: list[str | None]) -> Rows:
-        """Each of the `careful` lines decoded by json.loads and checked on its own: its answer
-        in `out`, or a row to plan."""
+        """Each of the `careful` lines checked on its own: its answer in `out`, or a row to plan."""
         rows = Rows()
-        for k in careful:
-            answer = self._check(lines[k], first + k)
+        for k, obj in careful.items():
+            answer = self._check(lines[k], first + k, obj)
             if isinstance(answer, str):
                 out[k] = answer
             else:
                 rows.add(k, *answer)
         return rows
 
-    def _check(self, line: bytes | str, line_no: int) -> str | tuple[Any, Gangue]:
-        """The answer to one line, or its (id, gangue) to plan."""
-        obj = loads(line)
+    def _check(self, line: bytes | str, line_no: int, obj: Any = UNREAD) -> str | tuple[Any, Gangue]:
+        """The answer to one line (decoded as `obj`, or by json.loads), or its (id, gangue) to plan."""
+        if obj is UNREAD:
+            obj = loads(line)
         if isinstance(obj, NotJSON):
             return error_line(line_no, f"not valid JSON: {obj.message}")
         if not isinstance(obj, dict):

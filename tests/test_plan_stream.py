@@ -38,7 +38,8 @@ ODD = [bad for bad, _, _ in BAD_LINES] + [
     '{"id": 2.5, "class": "coal", "lane": 3}', '{"id": [1, {"k": 18446744073709551616}], "class": "coal", "lane": 2}',
     '{"id": 18446744073709551616, "class": "coal", "lane": 2}', '{"id": "c", "class": "coal", "lane": 18446744073709551615}',
     '{"id": "c", "class": "coal", "lane": -9223372036854775809}', detection(encoder=2 ** 64 - 1),
-    detection(encoder=-2 ** 63 - 1), detection(x_m=1e300), detection(x_m=2.0 ** 63), "\ufeff" + '{"id": 3, "class": "coal", "lane": 0}', '{"id": 9, "class": "gangue", "encoder": 1, "lane": 0, "x_m": '
+    detection(encoder=-2 ** 63 - 1), detection(x_m=1e300), detection(x_m=2.0 ** 63),
+    detection(a_m=[10 ** 25]), detection(x_m={"k": 2 ** 70}), detection(lane=[2 ** 65]), detection(h_m=[1.5]), "\ufeff" + '{"id": 3, "class": "coal", "lane": 0}', '{"id": 9, "class": "gangue", "encoder": 1, "lane": 0, "x_m": '
     + "9" * 400 + ', "a_m": 0.1, "b_m": 0.1, "h_m": 0.1}',
 ]
 
