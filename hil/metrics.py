@@ -13,11 +13,13 @@
   (mean, p99 of |·|);
 - air_nl: air drawn by the valves (normal litres; `hil.valves`: choked flow, discharge
   coefficient 0.8, the drooped pressure, from air on to air off).
+- fates: how many pieces had each fate (`hil.fates.FATES`), fired_twice: plans that blew twice (0).
 """
 from __future__ import annotations
 
 import numpy as np
 
+from hil.fates import counts as fate_counts
 from hil.harness import Run
 from hil.valves import DISCHARGE_COEFFICIENT
 from foundation.config import Config
@@ -114,6 +116,8 @@ def metrics(run: Run) -> dict:
         "rejected": int(c["rejected"]),
         "network_requests": int(c["requests"]),
         "network_lost": int(c["lost_segments"]),
+        "fates": fate_counts(run.fate),  # README "HIL", "Faults": one per piece
+        "fired_twice": run.fired_twice,
     }
 
 
