@@ -37,8 +37,9 @@ from host.config import load_config  # noqa: E402
 def cpu_parts(parts: dict[str, list[float]]):
     """Collect the CPU time of each call of the fusion path's parts (render, fuse = a frame into
     the fuser, segment = the segmenter's share of it, match, nir = a NIR line into the fuser)."""
-    from host.fusion import fuser, render
-    from host.fusion.depth import DepthSegmenter
+    from hil import scene_render as render
+    from host.fusion import fuser
+    from host.fusion.segment import DepthSegmenter
 
     targets = [(render.DepthRenderer, "render", "render"), (fuser.Fuser, "feed_frame", "fuse"),
                (DepthSegmenter, "feed", "segment"), (fuser, "match", "match"), (fuser.Fuser, "feed_nir", "nir")]

@@ -1,6 +1,6 @@
 """The real fusion path in the loop (issue 5, item 4): the depth camera's frames are rendered from
 the pieces the feeder put on the belt (ellipsoids in their posture, by
-`host.fusion.render.DepthRenderer`, with pixel noise `vision.depth_noise_m`, as 16-bit counts of
+`hil.scene_render.DepthRenderer`, with pixel noise `vision.depth_noise_m`, as 16-bit counts of
 `depth_camera.unit_m`, the way a depth camera delivers them), the NIR camera's detections are JSON
 objects as the line's NIR camera sends them, and the host's `host.fusion.Fuser` matches them into
 the detections the planner takes.
@@ -19,9 +19,9 @@ from hil.belt import US, Belt
 from hil.feeder import Pieces
 from hil.vision import Detections
 from host.config import Config
-from host.fusion.depth import DepthCamera
+from host.fusion.camera import DepthCamera
 from host.fusion.fuser import Fuser
-from host.fusion.render import DepthRenderer, TruthPiece
+from hil.scene_render import DepthRenderer, TruthPiece
 from host.planner import wrap_int32
 
 

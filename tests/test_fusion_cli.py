@@ -13,7 +13,7 @@ import pytest
 
 from host.config import load_config
 from host.fusion.frame_io import write_record
-from host.fusion.render import DepthRenderer, make_scene, save_frame, score
+from hil.scene_render import DepthRenderer, make_scene, save_frame, score
 
 CFG = load_config(None, [])
 FLEXSORT = [str(Path(sys.executable).parent / "flexsort")]

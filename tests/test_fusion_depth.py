@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from host.config import load_config
-from host.fusion.depth import DepthCamera, DepthSegmenter, FrameError, SegmentParams, frame_heights
-from host.fusion.render import DepthRenderer, TruthPiece, make_scene, pack_pieces, touching_offset
+from host.fusion.camera import DepthCamera, FrameError, frame_heights
+from host.fusion.segment import DepthSegmenter, SegmentParams
+from hil.scene_render import DepthRenderer, TruthPiece, make_scene, pack_pieces, touching_offset
 
 CFG = load_config(None, [])
 PPM = CFG.encoder.pulses_per_m
@@ -56,7 +57,7 @@ def test_isolated_pieces_box_and_height_within_5_percent():
 @pytest.mark.parametrize("seed", range(6))
 def test_touching_pair_is_split_into_its_two_pieces(seed):
     rng = np.random.default_rng(seed)
-    from host.fusion.render import random_piece
+    from hil.scene_render import random_piece
     a = centred(random_piece(rng, "a", "gangue"), 0, CAM.offset_m, 0.6)
     b0 = random_piece(rng, "b", "gangue")
     dx, dy = touching_offset(a, b0, rng.uniform(0, 2 * math.pi), overlap_m=0.0005)

@@ -9,7 +9,7 @@ import pytest
 from host.config import load_config
 from host.fusion.fuser import Fuser
 from host.fusion.keys import decide_by_m
-from host.fusion.render import DepthRenderer, make_scene, run_scene, score
+from hil.scene_render import DepthRenderer, make_scene, run_scene, score
 from host.plan_stream import LinePlanner
 from host.planner import Planner
 
@@ -227,7 +227,7 @@ def test_heartbeats_advance_the_nir_frontier():
     the ones no NIR detection will claim."""
     cfg = CFG.with_values({"depth_camera.offset_m": -0.6, "fusion.nir_wait_m": 0.15})
     fuser = Fuser(cfg)
-    from host.fusion.render import TruthPiece
+    from hil.scene_render import TruthPiece
 
     p = TruthPiece("lonely", "gangue", -0.6, 0.5, 0.1, 0.1, 0.05)
     frame = DepthRenderer(cfg, noise_m=0.0).render([p], 0)

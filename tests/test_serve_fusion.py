@@ -18,7 +18,7 @@ import numpy as np
 
 from flexsort_cli import COMMAND, ROOT, assert_user_error, flexsort, flexsort_here
 from host.fusion.frame_io import stream_frames, write_record
-from host.fusion.render import DepthRenderer, make_scene
+from hil.scene_render import DepthRenderer, make_scene
 from host.line_feed import Feed
 from host.plan_stream import LinePlanner
 from host.planner import Planner

@@ -28,7 +28,8 @@ import numpy as np
 from host.config import Config
 from host.fusion.associate import match
 from host.fusion.keys import decide_by_m
-from host.fusion.depth import DepthCamera, DepthPiece, DepthSegmenter, FrameError, SegmentParams
+from host.fusion.camera import DepthCamera, FrameError
+from host.fusion.segment import DepthPiece, DepthSegmenter, SegmentParams
 from host.fusion.nir import NirDetection, NirError, NirHeartbeat, NirParser
 
 log = logging.getLogger("flexsort.fusion")

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Callable, Iterator, Sequence
 import numpy as np
 
 from host.config import Config
-from host.fusion.depth import DepthCamera
+from host.fusion.camera import DepthCamera
 
 if TYPE_CHECKING:
     from host.fusion.fuser import Fuser
