@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import re
 from dataclasses import dataclass
@@ -102,38 +103,131 @@ def folder_frames(folder: Path) -> Iterator[FrameItem]:
     return gen()
 
 
-def stream_frames(stream: IO[bytes]) -> Iterator[FrameItem]:
-    """Frames of a record stream until its end. A damaged record is one item with `error`
-    (and the reader skips to the next record header)."""
-    n = 0
-    lost = False  # skipping to the next header
+NPY_MAGIC = b"\x93NUMPY"
+HEADER_MAX = 4096  # a record header line is shorter than this
+
+
+class _Reader:
+    """The bytes of a stream not consumed yet, read in chunks as needed (`pos`: stream offset)."""
+
+    def __init__(self, stream: IO[bytes]) -> None:
+        self.stream = stream
+        self._read1 = getattr(stream, "read1", stream.read)
+        self.buf = bytearray()
+        self.pos = 0  # stream offset of buf[0]
+        self.eof = False
+
+    def more(self, n: int | None = None) -> bool:
+        """Read `n` more bytes (blocking until they are there or the stream ends; None: what comes)."""
+        if self.eof:
+            return False
+        chunk = self._read1(65536) if n is None else self.stream.read(n)
+        if not chunk:
+            self.eof = True
+            return False
+        self.buf += chunk
+        return True
+
+    def fill(self, n: int) -> None:
+        """At least `n` bytes buffered, unless the stream ends first."""
+        while len(self.buf) < n and self.more(n - len(self.buf)):
+            pass
+
+    def take(self, n: int) -> bytes:
+        data = bytes(self.buf[:n])
+        del self.buf[:n]
+        self.pos += len(data)
+        return data
+
+    def line(self) -> bytes:
+        """The next line (with its newline; at most HEADER_MAX bytes; b"" at the end), not consumed."""
+        i = self.buf.find(b"\n", 0, HEADER_MAX)
+        while i < 0 and len(self.buf) < HEADER_MAX and self.more():
+            i = self.buf.find(b"\n", 0, HEADER_MAX)
+        return bytes(self.buf[:i + 1 if i >= 0 else min(len(self.buf), HEADER_MAX)])
+
+
+def _header(line: bytes) -> tuple[dict, int]:
+    """A record header line → (its object, encoder); ValueError/KeyError/TypeError if it is none."""
+    meta = json.loads(line)
+    enc = meta["encoder"]
+    if isinstance(enc, bool) or not isinstance(enc, int):
+        raise ValueError(f"encoder must be an integer (got {enc!r})")
+    return meta, enc
+
+
+def _record_start(buf: bytearray, lo: int, hi: int) -> int | None:
+    """Offset in `buf[lo:hi]` of the first record start (a header line directly followed by an
+    NPY array), or None."""
+    q = buf.find(NPY_MAGIC, lo, hi)
+    while q >= 0:
+        if q > lo and buf[q - 1] == 0x0A:
+            seg = bytes(buf[max(lo, q - HEADER_MAX):q])
+            nl = seg.rfind(b"\n", 0, len(seg) - 1)
+            seg_lo = nl + 1
+            i = seg.find(b"{", seg_lo)
+            while i >= 0:
+                try:
+                    _header(seg[i:])
+                    return q - len(seg) + i
+                except (ValueError, KeyError, TypeError, IndexError, RecursionError):
+                    i = seg.find(b"{", i + 1)
+        q = buf.find(NPY_MAGIC, q + 1, hi)
+    return None
+
+
+def _resync(r: _Reader, first: int) -> int:
+    """Skip to the next record start at or after byte `first` of the buffer (or to the stream's
+    end) → the number of bytes skipped."""
+    looked = first
     while True:
-        header = stream.readline()
+        at = _record_start(r.buf, max(first, looked - HEADER_MAX - len(NPY_MAGIC)), len(r.buf))
+        if at is not None:
+            return len(r.take(at))
+        looked = len(r.buf)
+        if not r.more():
+            return len(r.take(len(r.buf)))
+
+
+def stream_frames(stream: IO[bytes]) -> Iterator[FrameItem]:
+    """Frames of a record stream until its end. A damaged record (a bad header, an array cut
+    short or unreadable) is one item with `error` saying what was skipped, and the reader goes
+    on at the next valid record header (a JSON line directly followed by an NPY array)."""
+    r = _Reader(stream)
+    n = 0
+    while True:
+        at = r.pos
+        header = r.line()
         if not header:
             return
         if not header.strip():
+            r.take(len(header))
             continue
-        try:
-            meta = json.loads(header)
-            enc = meta["encoder"]
-            if isinstance(enc, bool) or not isinstance(enc, int):
-                raise ValueError(f"encoder must be an integer (got {enc!r})")
-        except (ValueError, KeyError, TypeError, IndexError, RecursionError) as e:
-            if not lost:
-                n += 1
-                lost = True
-                yield FrameItem(n, None, error=f"bad record header ({_why(e)})")
-            continue
-        lost = False
         n += 1
+        try:
+            meta, enc = _header(header)
+        except (ValueError, KeyError, TypeError, IndexError, RecursionError) as e:
+            skipped = _resync(r, 1)
+            yield FrameItem(n, None, error=f"bad record header ({_why(e)}) at byte {at}; "
+                                           f"{skipped} bytes skipped to {_next(r)}")
+            continue
+        r.take(len(header))
         ident = meta.get("id", n)
         try:
-            arr = _read_npy(stream)
+            arr, short = _read_npy(r)
         except Exception as e:
-            lost = True
-            yield FrameItem(ident, enc, error=f"cannot read the array ({type(e).__name__}: {e})")
+            skipped = _resync(r, 0)
+            yield FrameItem(ident, enc, error=f"cannot read the array ({type(e).__name__}: {e}); "
+                                              f"{skipped} more bytes skipped to {_next(r)}")
+            continue
+        if short is not None:
+            yield FrameItem(ident, enc, error=short)
             continue
         yield FrameItem(ident, enc, arr)
+
+
+def _next(r: _Reader) -> str:
+    return "the end of the stream" if r.eof and not r.buf else f"the next record (byte {r.pos})"
 
 
 def _why(e: Exception) -> str:
@@ -146,24 +240,35 @@ def _why(e: Exception) -> str:
     return str(e)
 
 
-def _read_npy(stream: IO[bytes]) -> np.ndarray:
-    """One NPY array from a pipe (numpy's read_array wants a seekable file)."""
+def _read_npy(r: _Reader) -> tuple[np.ndarray | None, str | None]:
+    """One NPY array → (array, None), or (None, why) for an array cut short (the next record
+    starts inside it, or the stream ends): the reader is then at the next record."""
     fmt = np.lib.format
-    version = fmt.read_magic(stream)
+    r.fill(len(NPY_MAGIC) + 4)
+    head = io.BytesIO(bytes(r.buf[:min(len(r.buf), 65536 + 12)]))
+    version = fmt.read_magic(head)
     if version == (1, 0):
-        shape, fortran, dtype = fmt.read_array_header_1_0(stream)
+        shape, fortran, dtype = fmt.read_array_header_1_0(head)
     elif version == (2, 0):
-        shape, fortran, dtype = fmt.read_array_header_2_0(stream)
+        shape, fortran, dtype = fmt.read_array_header_2_0(head)
     else:
         raise ValueError(f"NPY version {version} not supported")
     if dtype.hasobject:
         raise ValueError("object arrays are not frames")
+    h = head.tell()
     n = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
-    data = stream.read(n)
-    if len(data) != n:
-        raise ValueError(f"stream ended inside an array ({len(data)} of {n} bytes)")
-    arr = np.frombuffer(data, dtype=dtype)
-    return arr.reshape(shape[::-1]).T if fortran else arr.reshape(shape)
+    r.fill(h + n)
+    cut = _record_start(r.buf, h, min(len(r.buf), h + n + HEADER_MAX))
+    if cut is not None and cut < h + n:
+        r.take(cut)
+        return None, f"record cut short ({cut - h} of {n} array bytes); resynchronised on the next record (byte {r.pos})"
+    if len(r.buf) < h + n:
+        got = len(r.buf) - h
+        r.take(len(r.buf))
+        return None, f"stream ended inside an array ({got} of {n} bytes)"
+    data = r.take(h + n)
+    arr = np.frombuffer(data, dtype=dtype, offset=h)
+    return (arr.reshape(shape[::-1]).T if fortran else arr.reshape(shape)), None
 
 
 def write_record(stream: IO[bytes], frame: np.ndarray, encoder: int, ident: Any = None) -> None:
