@@ -230,3 +230,17 @@ def test_every_frame_dtype_renders_finite_readings_with_the_same_pieces(dtype):
     for d in found:
         p = nearest(pieces, d, 0)
         assert rel(d.h_m, p.h_m) < 0.05 and rel(d.a_m, p.a_m) < 0.08 and rel(d.b_m, p.b_m) < 0.08
+
+
+def test_a_piece_cut_by_the_view_when_the_stream_starts_is_flagged_edge_cut():
+    # the first frame's downstream edge (its last canonical row) cuts a piece; another lies whole in view
+    x_down = CAM.upstream_edge_m + CAM.length_m
+    cut = TruthPiece("cut", "gangue", x_down - 0.02, 0.4, 0.10, 0.08, 0.05)
+    whole = TruthPiece("whole", "gangue", CAM.offset_m, 0.8, 0.10, 0.08, 0.05)
+    r = DepthRenderer(CFG, noise_m=0.001, seed=2)
+    seg = segmenter()
+    step = int(CAM.length_m * PPM)
+    out = seg.feed(r.render([cut, whole], 0), 0) + seg.feed(r.render([cut, whole], step), step) + seg.flush()
+    by_piece = {("cut" if abs(d.y_m - 0.4) < 0.02 else "whole"): d for d in out}
+    assert "edge-cut" in by_piece["cut"].flags and abs(by_piece["cut"].a_m - 0.07) < 0.005
+    assert "edge-cut" not in by_piece["whole"].flags and rel(by_piece["whole"].a_m, 0.10) < 0.05

@@ -115,6 +115,7 @@ class DepthSegmenter:
         self._hi: int | None = None  # newest belt row written
         self._last_encoder: int | None = None
         self._next_id = 0
+        self._first_row: int | None = None  # the stream's first belt row
         self._pending: tuple[int, int, Callable[[int, int, int, int, np.ndarray], None]] | None = None
 
     # -- geometry ---------------------------------------------------------------------
@@ -247,6 +248,7 @@ class DepthSegmenter:
         pieces: list[DepthPiece] = []
         if self._hi is None:
             self._reset(new_lo, gap_below=False)
+            self._first_row = new_lo  # a piece on it was already cut by the view: `edge-cut`
         elif gap:  # dropped frame(s): close the old mosaic
             self.stats.gaps += 1
             self.stats.gap_rows += new_lo - self._hi - 1
@@ -438,6 +440,8 @@ class DepthSegmenter:
         b = self._base
         if (k0 - 1 - b >= 0 and not vb[k0 - 1 - b]) or (k1 + 1 - b < len(vb) and not vb[k1 + 1 - b]):
             fl.append("truncated")
+        if k0 == self._first_row and "edge-cut" not in fl:
+            fl.append("edge-cut")
         self._next_id += 1
         return DepthPiece(
             id=f"d{self._next_id}",
