@@ -19,9 +19,9 @@ from hil.belt import US, Belt
 from hil.feeder import Pieces
 from hil.vision import Detections
 from host.config import Config
-from host.fusion.camera import DepthCamera
+from hil.scene_render import TruthPiece, renderer_for
 from host.fusion.fuser import Fuser
-from hil.scene_render import DepthRenderer, TruthPiece
+from host.fusion.keys import view_camera
 from host.planner import wrap_int32
 
 
@@ -30,10 +30,10 @@ class DepthPath:
 
     def __init__(self, cfg: Config, belt: Belt, pieces: Pieces, det: Detections, rng: np.random.Generator):
         self.cfg, self.belt, self.pieces, self.det = cfg, belt, pieces, det
-        self.cam = DepthCamera.from_config(cfg)
+        self.cam = view_camera(cfg)  # the view the host measures (a pinhole camera's belt grid)
         self.ppm = cfg.encoder.pulses_per_m
         # the renderer's pixel noise is a fresh window of a bank drawn once per run
-        self.renderer = DepthRenderer(cfg, noise_m=cfg.vision.depth_noise_m, seed=int(rng.integers(2 ** 63)),
+        self.renderer = renderer_for(cfg, noise_m=cfg.vision.depth_noise_m, seed=int(rng.integers(2 ** 63)),
                                       dtype=np.uint16)
         self.errors: list[str] = []
         self.fuser = Fuser(cfg, on_error=self.errors.append)
@@ -45,7 +45,8 @@ class DepthPath:
                       for i, (g, x, y, a, b, h) in enumerate(zip(pieces.gangue, x0, self.y_belt, pieces.a_m,
                                                                   pieces.b_m, pieces.h_m))]
         self.step = max(1, math.floor(self.cam.length_m * self.ppm))  # one view length of counts
-        self.lo, self.hi = self.cam.upstream_edge_m, self.cam.upstream_edge_m + self.cam.length_m
+        # pieces a little beyond the view are drawn too (a pinhole camera sees past its view's edges)
+        self.lo, self.hi = self.cam.upstream_edge_m - 0.15, self.cam.upstream_edge_m + self.cam.length_m + 0.15
         self.reach = float(np.max(np.maximum(pieces.a_m, pieces.b_m), initial=0.0))
         self.frames = 0
         # every piece's NIR line fields as Python values (made once, not per line)

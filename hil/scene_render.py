@@ -24,8 +24,10 @@ import numpy as np
 
 from host.config import Config
 from host.fusion.camera import DepthCamera
+from host.fusion.keys import view_camera
 
 if TYPE_CHECKING:
+    from hil.pinhole_render import PinholeRenderer
     from host.fusion.fuser import Fuser
 
 POSTURES = ("flat", "oblate", "vertical")
@@ -211,6 +213,16 @@ class DepthRenderer:
         return np.ascontiguousarray(cam.raw(out))
 
 
+def renderer_for(cfg: Config, noise_m: float = 0.001, dropout: float = 0.0, seed: int = 0,
+                 dtype: type = np.float32) -> "DepthRenderer | PinholeRenderer":
+    """The renderer of the configured depth camera: a height map, or a pinhole's range frames."""
+    if cfg.depth_camera.model == "pinhole":
+        from hil.pinhole_render import PinholeRenderer
+
+        return PinholeRenderer(cfg, noise_m, dropout, seed, dtype)
+    return DepthRenderer(cfg, noise_m, dropout, seed, dtype)
+
+
 def nir_detection(piece: TruthPiece, cfg: Config, rng: np.random.Generator | None = None,
                   pos_sigma_m: float = 0.0, size_sigma: float = 0.0, class_error: float = 0.0,
                   capture_x_m: float | None = None) -> dict:
@@ -303,7 +315,7 @@ class Scene:
     def truth(self) -> dict[str, TruthPiece]:
         return {p.id: p for p in self.pieces}
 
-    def events(self, renderer: DepthRenderer) -> Iterator[tuple[str, object, int]]:
+    def events(self, renderer: "DepthRenderer | PinholeRenderer") -> Iterator[tuple[str, object, int]]:
         """("nir", obj, encoder) and ("frame", array, encoder) in encoder order (frames rendered lazily)."""
         ppm = self.cfg.encoder.pulses_per_m
         cam = renderer.cam
@@ -338,7 +350,7 @@ def make_scene(cfg: Config, n: int = 200, touching: float = 0.5, gangue_fraction
     rng = np.random.default_rng(seed)
     ppm, v = cfg.encoder.pulses_per_m, cfg.belt.speed_mps
     lanes, width = cfg.belt.lanes, cfg.belt.lane_width_m
-    cam = DepthCamera.from_config(cfg)
+    cam = view_camera(cfg)
     placed: list[tuple[TruthPiece, float, float]] = []  # piece, s (belt-fixed, later = larger), y
     touching_ids: set[str] = set()
     front = [0.0] * lanes  # per lane: the s beyond which the next cluster starts
@@ -394,7 +406,7 @@ def make_scene(cfg: Config, n: int = 200, touching: float = 0.5, gangue_fraction
     return Scene(pieces, nir, encs, cfg, touching_ids)
 
 
-def run_scene(scene: Scene, fuser: "Fuser", renderer: DepthRenderer,
+def run_scene(scene: Scene, fuser: "Fuser", renderer: "DepthRenderer | PinholeRenderer",
               skip: Callable[[str, int], bool] | None = None) -> list[dict]:
     """Feed a scene's NIR lines and frames to `fuser` in encoder order; all fused records.
     `skip(kind, encoder)` may drop events (a dead or flaky camera)."""
@@ -450,7 +462,7 @@ def pack_pieces(cfg: Config, n: int, x_range: tuple[float, float], touching: flo
     """`n` pieces scattered over the belt between x_range (at encoder 0) and across the depth
     view, none overlapping; a share `touching` of them placed touching an earlier one."""
     rng = np.random.default_rng(seed)
-    cam = DepthCamera.from_config(cfg)
+    cam = view_camera(cfg)
     y_lo = cam.across_origin_m + 0.005
     y_hi = cam.across_origin_m + cam.cols * cam.pixel_across_m - 0.005
     placed: list[TruthPiece] = []

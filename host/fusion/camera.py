@@ -39,6 +39,16 @@ class DepthCamera:
     max_invalid_fraction: float
     max_gap_rows: int
     pulses_per_m: float
+    model: str = "height-map"  # or "pinhole": readings are ranges along the optical axis
+    fx_px: float = 533.3333  # pinhole intrinsics, in the frame as delivered (raw layout)
+    fy_px: float = 533.3333
+    cx_px: float = 319.5
+    cy_px: float = 239.5
+    height_m: float = 1.0  # optical centre above the belt plane
+    tilt_along_deg: float = 0.0  # optical axis turned downstream (about the across-belt axis)
+    tilt_across_deg: float = 0.0  # optical axis turned towards the belt's right edge (about the along axis)
+    full_view_height_m: float = 0.25  # pinhole: the view is the belt region seen whole up to this height
+    view_along_m: float | None = None  # pinhole: the view's length along the belt (None: all it sees whole)
 
     @classmethod
     def from_config(cls, cfg: Config) -> "DepthCamera":
@@ -46,7 +56,12 @@ class DepthCamera:
         return cls(d.rows, d.cols, d.pixel_along_m, d.pixel_across_m, d.offset_m, d.across_origin_m,
                    d.transpose, d.flip_along, d.flip_across, d.unit_m, d.belt_level_m, d.belt_slope_along,
                    d.belt_slope_across, d.min_height_m, d.max_height_m, d.max_invalid_fraction,
-                   d.max_gap_rows, cfg.encoder.pulses_per_m)
+                   d.max_gap_rows, cfg.encoder.pulses_per_m, d.model, d.fx_px, d.fy_px, d.cx_px, d.cy_px,
+                   d.height_m, d.tilt_along_deg, d.tilt_across_deg, d.full_view_height_m, d.view_along_m)
+
+    @property
+    def pinhole(self) -> bool:
+        return self.model == "pinhole"
 
     @property
     def length_m(self) -> float:

@@ -30,6 +30,7 @@ from host.fusion.associate import match
 from host.fusion.keys import decide_by_m
 from host.fusion.camera import DepthCamera, FrameError
 from host.fusion.segment import DepthPiece, DepthSegmenter, SegmentParams
+from host.fusion.pinhole import PinholeView
 from host.fusion.nir import NirDetection, NirError, NirHeartbeat, NirParser
 
 log = logging.getLogger("flexsort.fusion")
@@ -91,7 +92,11 @@ class Fuser:
         self.nir_wait, self.decide_by = f.nir_wait_m, decide_by_m(cfg)
         self.policy, self.emit_coal, self.h_ratio = f.policy, f.emit_coal, f.nir_only_h_ratio
         self.camera = DepthCamera.from_config(cfg)
-        self.segmenter = DepthSegmenter(self.camera, SegmentParams.from_config(cfg, self.camera))
+        self.pinhole = PinholeView(self.camera) if self.camera.pinhole else None
+        grid = self.camera if self.pinhole is None else self.pinhole.grid  # what the segmenter sees
+        self.segmenter = DepthSegmenter(grid, SegmentParams.from_config(cfg, grid))
+        if self.pinhole is not None:
+            self.segmenter.seen_from = (self.camera.offset_m, self.camera.across_origin_m, self.camera.height_m)
         self.parser = NirParser(cfg)
         self.stats = FuserStats()
         self.errors: deque[str] = deque(maxlen=keep_errors)
@@ -142,6 +147,9 @@ class Fuser:
             return []
         enc = self._unwrap(int(encoder))
         try:
+            if self.pinhole is not None:
+                frame, n_bad = self.pinhole.heights(frame, enc)
+                self.segmenter.stats.invalid_pixels += n_bad
             pieces = self.segmenter.feed(frame, enc, frame_no=self.stats.frames)
         except FrameError as e:
             self.stats.frame_errors += 1

@@ -6,10 +6,16 @@ columns across (see `transpose`, `flip_along`, `flip_across` for other mountings
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from foundation.errors import ConfigError
 from host.config import Config, Key, fraction, non_negative, one_of, positive, validator
 
+if TYPE_CHECKING:
+    from host.fusion.camera import DepthCamera
+
 POLICIES = ("nir-authoritative", "both-agree")
+CAMERA_MODELS = ("height-map", "pinhole")
 
 
 def _percentile(v: float) -> str | None:
@@ -26,10 +32,12 @@ KEYS: list[Key] = [
     Key("depth_camera", "pixel_along_m", float, 0.001875, "pixel size along the belt on the belt plane (m)", positive),
     Key("depth_camera", "pixel_across_m", float, 0.001875, "pixel size across the belt on the belt plane (m)", positive),
     Key("depth_camera", "offset_m", float, 0.55,
-        "belt travel from the NIR camera's view line to the centre row of the depth view (m, downstream positive); "
+        "belt travel from the NIR camera's view line to the centre row of the depth view (pinhole: to the optical "
+        "centre) (m, downstream positive); "
         "the depth view's distance to the discharge is geometry.camera_to_discharge_m minus this"),
     Key("depth_camera", "across_origin_m", float, 0.0,
-        "across-belt position of the outer edge of frame column 0, from the belt's left edge (m)"),
+        "across-belt position of the outer edge of frame column 0 (pinhole: of the optical centre), from the belt's "
+        "left edge (m)"),
     Key("depth_camera", "transpose", bool, False, "frame columns run along the belt (rows across) instead of rows"),
     Key("depth_camera", "flip_along", bool, False, "frame row 0 is the downstream edge of the view (default: the upstream edge)"),
     Key("depth_camera", "flip_across", bool, False, "frame column 0 is at the belt's right edge (default: left edge)"),
@@ -45,6 +53,29 @@ KEYS: list[Key] = [
     Key("depth_camera", "max_gap_rows", int, 2,
         "a coverage gap between frames up to this many rows is filled from the last row; a larger one is a dropped frame",
         lambda v: None if v >= 0 else "must be >= 0"),
+    Key("depth_camera", "model", str, "height-map",
+        "height-map: frames are heights on a fixed pixel grid (pixel_along_m × pixel_across_m); pinhole: frames are "
+        "ranges along the optical axis through a pinhole lens (fx_px, fy_px, cx_px, cy_px, height_m, tilt_*), "
+        "back-projected to the belt; 0 or NaN is no reading", one_of(*CAMERA_MODELS)),
+    Key("depth_camera", "fx_px", float, 533.3333, "pinhole: focal length along the frame's columns (pixels, raw layout)", positive),
+    Key("depth_camera", "fy_px", float, 533.3333, "pinhole: focal length along the frame's rows (pixels, raw layout)", positive),
+    Key("depth_camera", "cx_px", float, 319.5, "pinhole: principal point, column (pixels from the centre of column 0, raw layout)"),
+    Key("depth_camera", "cy_px", float, 239.5, "pinhole: principal point, row (pixels from the centre of row 0, raw layout)"),
+    Key("depth_camera", "height_m", float, 1.0,
+        "pinhole: optical centre above the belt plane (m); offset_m and across_origin_m place it on the belt", positive),
+    Key("depth_camera", "tilt_along_deg", float, 0.0,
+        "pinhole: optical axis turned from straight down towards downstream, about the across-belt axis (degrees)",
+        lambda v: None if -60 <= v <= 60 else "must be within [-60, 60] degrees"),
+    Key("depth_camera", "tilt_across_deg", float, 0.0,
+        "pinhole: optical axis turned from straight down towards the belt's right edge, about the along-belt axis (degrees)",
+        lambda v: None if -60 <= v <= 60 else "must be within [-60, 60] degrees"),
+    Key("depth_camera", "full_view_height_m", float, 0.25,
+        "pinhole: the depth view is the belt region the camera sees whole up to this height above the belt (m); "
+        "pixel_along_m × pixel_across_m is then the grid the points are measured on", positive),
+    Key("depth_camera", "view_along_m", float, None,
+        "pinhole: length along the belt of the view, a strip centred under the optical centre (m); unset: all the "
+        "camera sees whole. With frames a few cm apart a short strip sees every belt row from nearly straight above",
+        positive, optional=True),
     Key("fusion", "policy", str, "nir-authoritative",
         "nir-authoritative: NIR gangue is planned even without depth (from the NIR box, flagged); "
         "both-agree: a gangue is planned only when the depth camera saw it too", one_of(*POLICIES)),
@@ -68,12 +99,32 @@ KEYS: list[Key] = [
 ]
 
 
+def view_camera(cfg: Config) -> "DepthCamera":
+    """The view the segmenter measures: the camera itself, or a pinhole camera's belt grid."""
+    from host.fusion.camera import DepthCamera
+    from host.fusion.pinhole import PinholeView
+
+    cam = DepthCamera.from_config(cfg)
+    if not cam.pinhole:
+        return cam
+    try:
+        return PinholeView(cam).grid
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+
+
+def view_end_m(cfg: Config) -> float:
+    """x of the depth view's downstream edge (m past the NIR line): offset_m + rows·pixel_along_m/2
+    for a height map."""
+    cam = view_camera(cfg)
+    return cam.upstream_edge_m + cam.length_m
+
+
 def decide_by_m(cfg: Config) -> float:
     """The effective fusion.decide_by_m (its default follows the depth view and the discharge)."""
     if cfg.fusion.decide_by_m is not None:
         return cfg.fusion.decide_by_m
-    d = cfg.depth_camera
-    view_end = d.offset_m + d.rows * d.pixel_along_m / 2
+    view_end = view_end_m(cfg)
     latest = max(view_end, cfg.fusion.nir_wait_m + cfg.fusion.gate_m)
     return min(latest + cfg.material.max_size_m / 2 + 0.05, cfg.geometry.camera_to_discharge_m - 0.05)
 
@@ -86,6 +137,8 @@ def _check_fusion(cfg: Config) -> None:
     if d.min_height_m >= d.max_height_m:
         raise ConfigError(f"depth_camera.min_height_m: {d.min_height_m} m must be less than "
                           f"depth_camera.max_height_m ({d.max_height_m} m)")
+    if d.model == "pinhole":
+        view_camera(cfg)  # (a ConfigError when the view does not cover the belt)
     if f.decide_by_m is None:
         return
     if f.decide_by_m >= cfg.geometry.camera_to_discharge_m:
@@ -93,7 +146,7 @@ def _check_fusion(cfg: Config) -> None:
                           f"geometry.camera_to_discharge_m ({cfg.geometry.camera_to_discharge_m} m)")
     if f.nir_wait_m >= f.decide_by_m:
         raise ConfigError(f"fusion.nir_wait_m: {f.nir_wait_m} m must be less than fusion.decide_by_m ({f.decide_by_m} m)")
-    view_end = d.offset_m + d.rows * d.pixel_along_m / 2
+    view_end = view_end_m(cfg)
     if f.decide_by_m <= view_end:
         raise ConfigError(f"fusion.decide_by_m: {f.decide_by_m} m must lie beyond the depth view's downstream edge "
-                          f"({view_end:.3f} m = depth_camera.offset_m + rows·pixel_along_m/2)")
+                          f"({view_end:.3f} m)")

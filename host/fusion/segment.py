@@ -82,6 +82,14 @@ class SegmentStats:
 
 
 
+def _mirrored(lo: float, hi: float, mid: float, cam: float, shade: float) -> tuple[float, float]:
+    """An extent [lo, hi] seen from `cam` (same units): its far end extended to the mirror of the
+    near end about `mid`, by at most `shade` × its distance from the camera (a shadow's length)."""
+    if (lo + hi) / 2 >= cam:  # the far side is the high end
+        return lo, min(max(hi, 2 * mid - lo), hi + shade * (hi - cam))
+    return max(min(lo, 2 * mid - hi), lo - shade * (cam - lo)), hi
+
+
 class DepthSegmenter:
     """Streaming depth segmentation: `feed(frame, encoder)` → pieces completed by that frame.
 
@@ -99,6 +107,7 @@ class DepthSegmenter:
         self.p = params
         self.stats = SegmentStats()
         self.splitter = BlobSplitter(params, cam.min_height_m)
+        self.seen_from: tuple[float, float, float] | None = None  # a pinhole camera's optical centre (x, y, z)
         self._plane = cam.plane_m()
         if np.isscalar(self._plane):
             self._plane_lo = self._plane_hi = np.float32(self._plane)
@@ -110,6 +119,7 @@ class DepthSegmenter:
         self._buf = np.zeros((cap, cam.cols), dtype=np.float32)  # heights (valid under the mask)
         self._mbuf = np.zeros((cap + 8, -(-cam.cols // 8) * 8), dtype=bool)  # material (False-padded)
         self._valid = np.ones(cap, dtype=bool)  # False for a row of a coverage gap
+        self._row_at = np.zeros(cap, dtype=np.int32)  # the frame row each belt row was taken from
         self._base = 0  # belt row of _buf[0]
         self._start = 0  # first belt row not yet segmented (or carried)
         self._hi: int | None = None  # newest belt row written
@@ -153,11 +163,14 @@ class DepthSegmenter:
             buf[:n_keep] = self._buf[i0:i0 + n_keep]
             mbuf[:n_keep] = self._mbuf[i0:i0 + n_keep]
             valid[:n_keep] = self._valid[i0:i0 + n_keep]
-            self._buf, self._mbuf, self._valid = buf, mbuf, valid
+            row_at = np.zeros(cap, dtype=np.int32)
+            row_at[:n_keep] = self._row_at[i0:i0 + n_keep]
+            self._buf, self._mbuf, self._valid, self._row_at = buf, mbuf, valid, row_at
         else:
             self._buf[:n_keep] = self._buf[i0:i0 + n_keep]  # (numpy buffers overlapping copies)
             self._mbuf[:n_keep] = self._mbuf[i0:i0 + n_keep]
             self._valid[:n_keep] = self._valid[i0:i0 + n_keep]
+            self._row_at[:n_keep] = self._row_at[i0:i0 + n_keep]
             # rows past n_keep are written (frame rows or gap fill) before they are read
         self._base = keep_from
 
@@ -263,6 +276,7 @@ class DepthSegmenter:
         if not direct:
             self._mbuf[new_lo - b:top + 1 - b, :cam.cols] = mask
         self._valid[new_lo - b:top + 1 - b] = True
+        self._row_at[new_lo - b:top + 1 - b] = np.arange(top - new_lo, -1, -1)
         self._hi = top
         self._pending = (new_lo, top, heights)  # the new rows' heights, written where blobs are
         try:
@@ -416,7 +430,7 @@ class DepthSegmenter:
             if len(done) > 1 or (len(done) == 1 and len(parts) > 1):
                 self.stats.splits += 1
             for psl, pm, _, n in done:
-                pieces.append(self._piece(psl, n, smoothed_heights(region[psl], pm), start,
+                pieces.append(self._piece(psl, n, smoothed_heights(region[psl], pm), region[psl], pm, start,
                                           encoder, frame_no, flags))
         # forget everything below the carried rows; clear finished blobs above them
         for sl, m in finished:
@@ -426,15 +440,18 @@ class DepthSegmenter:
         self.stats.pieces += len(pieces)
         return pieces
 
-    def _piece(self, sl: tuple[slice, slice], area: int, heights: np.ndarray, start: int,
-               encoder: int, frame_no: int, flags: list[str]) -> DepthPiece:
+    def _piece(self, sl: tuple[slice, slice], area: int, heights: np.ndarray, z: np.ndarray, m: np.ndarray,
+               start: int, encoder: int, frame_no: int, flags: list[str]) -> DepthPiece:
         cam = self.cam
         k0, k1 = start + sl[0].start, start + sl[0].stop - 1  # belt rows (inclusive)
-        j0, j1 = sl[1].start, sl[1].stop - 1
         q = int(round(self.p.percentile / 100 * (len(heights) - 1)))
         h = float(np.partition(heights, q)[q])
+        j0, j1 = float(sl[1].start), float(sl[1].stop - 1)
+        r0, r1 = float(k0), float(k1)
+        if self.seen_from is not None:
+            j0, j1, r0, r1 = self._unhide(j0, j1, k0, k1, z, m, h)
         fl = list(flags)
-        if j0 == 0 or j1 == cam.cols - 1:
+        if sl[1].start == 0 or sl[1].stop == cam.cols:
             fl.append("edge")
         vb = self._valid
         b = self._base
@@ -445,11 +462,38 @@ class DepthSegmenter:
         self._next_id += 1
         return DepthPiece(
             id=f"d{self._next_id}",
-            s_m=self._s_of_row((k0 + k1) / 2),
+            s_m=self._s_of_row((r0 + r1) / 2),
             y_m=cam.across_origin_m + ((j0 + j1) / 2 + 0.5) * cam.pixel_across_m,
-            a_m=(k1 - k0 + 1) * cam.pixel_along_m,
+            a_m=(r1 - r0 + 1) * cam.pixel_along_m,
             b_m=(j1 - j0 + 1) * cam.pixel_across_m,
             h_m=h,
             area_m2=area * cam.pixel_along_m * cam.pixel_across_m,
             encoder=encoder, frame=frame_no, flags=tuple(fl))
+
+    def _unhide(self, j0: float, j1: float, k0: int, k1: int, z: np.ndarray, m: np.ndarray, h: float
+                ) -> tuple[float, float, float, float]:
+        """Column and belt-row extent of a piece seen by a pinhole camera, its far sides (away
+        from the camera, partly hidden behind the piece) restored: mirrored from the near side
+        about the centre of the piece's top (its cells above 90 % of h), at most as far as the
+        shadow of a piece of height h reaches. Along the belt, where the camera was is told by
+        the frame row each belt row was taken from."""
+        x_cam, y_cam, z_cam = self.seen_from  # type: ignore[misc]
+        cam = self.cam
+        top = m & (z >= np.float32(0.9 * h))
+        if not top.any() or h >= 0.95 * z_cam:
+            return j0, j1, float(k0), float(k1)
+        rows_top, cols_top = np.nonzero(top)
+        shade = h / (z_cam - h)
+        col = (y_cam - cam.across_origin_m) / cam.pixel_across_m - 0.5  # the camera's column
+        j0, j1 = _mirrored(j0, j1, j0 + float(cols_top.mean()), col, shade)
+        # along: belt rows grow upstream; the frame row of the piece's rows says where they were seen
+        b = self._base
+        at = self._row_at[k0 - b:k1 + 1 - b]
+        row_cam = (x_cam - cam.upstream_edge_m) / cam.pixel_along_m - 0.5  # the camera's frame row
+        # frame row i of belt row k: i = T − k for the frame's top T; mirror in frame rows of the mean T
+        t_mean = float(np.mean(at + np.arange(k0, k1 + 1)))
+        i0, i1 = t_mean - k1, t_mean - k0
+        i_top = t_mean - (k0 + float(rows_top.mean()))
+        i0, i1 = _mirrored(i0, i1, i_top, row_cam, shade)
+        return j0, j1, t_mean - i1, t_mean - i0
 
