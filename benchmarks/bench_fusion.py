@@ -25,7 +25,7 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy import ndimage  # noqa: E402
 
-from host.config import load_config  # noqa: E402
+from foundation.config import load_config  # noqa: E402
 from host.fusion.camera import DepthCamera  # noqa: E402
 from host.fusion.segment import DepthSegmenter, SegmentParams  # noqa: E402
 from host.fusion.fuser import Fuser  # noqa: E402

@@ -18,7 +18,7 @@ import numpy as np
 from hil.belt import US, Belt
 from hil.feeder import Pieces
 from hil.vision import Detections
-from host.config import Config
+from foundation.config import Config
 from hil.scene_render import TruthPiece, renderer_for
 from host.fusion.fuser import Fuser
 from host.fusion.keys import view_camera

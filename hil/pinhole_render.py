@@ -18,7 +18,7 @@ from typing import Sequence
 import numpy as np
 
 from hil.scene_render import NOISE_BANK_FRAMES, TruthPiece
-from host.config import Config
+from foundation.config import Config
 from host.fusion.camera import DepthCamera
 from host.fusion.pinhole import PinholeView, project, rays
 

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from host.config import load_config
+from foundation.config import load_config
 from host.fusion.camera import DepthCamera, FrameError, frame_heights
 from host.fusion.segment import DepthSegmenter, SegmentParams
 from hil.scene_render import DepthRenderer, TruthPiece, make_scene, pack_pieces, touching_offset

@@ -10,7 +10,7 @@ import pytest
 from foundation.errors import ConfigError
 from hil.pinhole_render import PinholeRenderer
 from hil.scene_render import TruthPiece, make_scene, run_scene, score
-from host.config import REPO_CONFIG, load_config
+from foundation.config import REPO_CONFIG, load_config
 from host.fusion.camera import DepthCamera
 from host.fusion.fuser import Fuser
 from host.fusion.pinhole import PinholeView, project, rays

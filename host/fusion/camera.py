@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from host.config import Config
+from foundation.config import Config
 
 
 class FrameError(ValueError):

@@ -9,13 +9,17 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from foundation.errors import ConfigError
-from host.config import Config, Key, fraction, non_negative, one_of, positive, validator
-
-if TYPE_CHECKING:
-    from host.fusion.camera import DepthCamera
+from foundation.config import Config, fraction, key, non_negative, one_of, positive, section, validator
 
 POLICIES = ("nir-authoritative", "both-agree")
 CAMERA_MODELS = ("height-map", "pinhole")
+
+if TYPE_CHECKING:
+    from host.fusion.camera import DepthCamera as CameraGeometry
+
+
+def _tilt(v: float) -> str | None:
+    return None if -60 <= v <= 60 else "must be within [-60, 60] degrees"
 
 
 def _percentile(v: float) -> str | None:
@@ -26,85 +30,77 @@ def _pixels(v: int) -> str | None:
     return None if 8 <= v <= 16384 else "must be within [8, 16384] pixels"
 
 
-KEYS: list[Key] = [
-    Key("depth_camera", "rows", int, 480, "frame rows (along the belt); a frame of another shape is rejected", _pixels),
-    Key("depth_camera", "cols", int, 640, "frame columns (across the belt)", _pixels),
-    Key("depth_camera", "pixel_along_m", float, 0.001875, "pixel size along the belt on the belt plane (m)", positive),
-    Key("depth_camera", "pixel_across_m", float, 0.001875, "pixel size across the belt on the belt plane (m)", positive),
-    Key("depth_camera", "offset_m", float, 0.55,
-        "belt travel from the NIR camera's view line to the centre row of the depth view (pinhole: to the optical "
-        "centre) (m, downstream positive); "
-        "the depth view's distance to the discharge is geometry.camera_to_discharge_m minus this"),
-    Key("depth_camera", "across_origin_m", float, 0.0,
-        "across-belt position of the outer edge of frame column 0 (pinhole: of the optical centre), from the belt's "
-        "left edge (m)"),
-    Key("depth_camera", "transpose", bool, False, "frame columns run along the belt (rows across) instead of rows"),
-    Key("depth_camera", "flip_along", bool, False, "frame row 0 is the downstream edge of the view (default: the upstream edge)"),
-    Key("depth_camera", "flip_across", bool, False, "frame column 0 is at the belt's right edge (default: left edge)"),
-    Key("depth_camera", "unit_m", float, 0.001, "metres per frame count (16-bit PNG and .npy in mm: 0.001)", positive),
-    Key("depth_camera", "belt_level_m", float, 0.0, "belt plane: frame reading of the bare belt at the view centre (m)"),
-    Key("depth_camera", "belt_slope_along", float, 0.0, "belt plane tilt: reading change per metre along the belt (m/m)"),
-    Key("depth_camera", "belt_slope_across", float, 0.0, "belt plane tilt: reading change per metre across the belt (m/m)"),
-    Key("depth_camera", "min_height_m", float, 0.005,
-        "height above the belt plane from which a pixel counts as material (m); set above ~4x the depth noise", positive),
-    Key("depth_camera", "max_height_m", float, 0.40, "a pixel reading higher than this above the belt is invalid (m)", positive),
-    Key("depth_camera", "max_invalid_fraction", float, 0.05,
-        "a frame with a larger share of invalid pixels (NaN, inf, out of range) is skipped; fewer are read as bare belt", fraction),
-    Key("depth_camera", "max_gap_rows", int, 2,
-        "a coverage gap between frames up to this many rows is filled from the last row; a larger one is a dropped frame",
-        lambda v: None if v >= 0 else "must be >= 0"),
-    Key("depth_camera", "model", str, "height-map",
+@section("depth_camera")
+class DepthCamera:
+    """[depth_camera]"""
+
+    rows: int = key(480, "frame rows (along the belt); a frame of another shape is rejected", _pixels)
+    cols: int = key(640, "frame columns (across the belt)", _pixels)
+    pixel_along_m: float = key(0.001875, "pixel size along the belt on the belt plane (m)", positive)
+    pixel_across_m: float = key(0.001875, "pixel size across the belt on the belt plane (m)", positive)
+    offset_m: float = key(0.55, "belt travel from the NIR camera's view line to the centre row of the depth view (pinhole: to the "
+        "optical centre) (m, downstream positive); "
+        "the depth view's distance to the discharge is geometry.camera_to_discharge_m minus this")
+    across_origin_m: float = key(0.0, "across-belt position of the outer edge of frame column 0 (pinhole: of the optical centre), "
+        "from the belt's left edge (m)")
+    transpose: bool = key(False, "frame columns run along the belt (rows across) instead of rows")
+    flip_along: bool = key(False, "frame row 0 is the downstream edge of the view (default: the upstream edge)")
+    flip_across: bool = key(False, "frame column 0 is at the belt's right edge (default: left edge)")
+    unit_m: float = key(0.001, "metres per frame count (16-bit PNG and .npy in mm: 0.001)", positive)
+    belt_level_m: float = key(0.0, "belt plane: frame reading of the bare belt at the view centre (m)")
+    belt_slope_along: float = key(0.0, "belt plane tilt: reading change per metre along the belt (m/m)")
+    belt_slope_across: float = key(0.0, "belt plane tilt: reading change per metre across the belt (m/m)")
+    min_height_m: float = key(0.005, "height above the belt plane from which a pixel counts as material (m); set above ~4x the depth noise", positive)
+    max_height_m: float = key(0.40, "a pixel reading higher than this above the belt is invalid (m)", positive)
+    max_invalid_fraction: float = key(0.05, "a frame with a larger share of invalid pixels (NaN, inf, out of range) is skipped; fewer are read as bare belt", fraction)
+    max_gap_rows: int = key(2, "a coverage gap between frames up to this many rows is filled from the last row; a larger one is a dropped frame", lambda v: None if v >= 0 else "must be >= 0")
+    model: str = key("height-map",
         "height-map: frames are heights on a fixed pixel grid (pixel_along_m × pixel_across_m); pinhole: frames are "
         "ranges along the optical axis through a pinhole lens (fx_px, fy_px, cx_px, cy_px, height_m, tilt_*), "
-        "back-projected to the belt; 0 or NaN is no reading", one_of(*CAMERA_MODELS)),
-    Key("depth_camera", "fx_px", float, 533.3333, "pinhole: focal length along the frame's columns (pixels, raw layout)", positive),
-    Key("depth_camera", "fy_px", float, 533.3333, "pinhole: focal length along the frame's rows (pixels, raw layout)", positive),
-    Key("depth_camera", "cx_px", float, 319.5, "pinhole: principal point, column (pixels from the centre of column 0, raw layout)"),
-    Key("depth_camera", "cy_px", float, 239.5, "pinhole: principal point, row (pixels from the centre of row 0, raw layout)"),
-    Key("depth_camera", "height_m", float, 1.0,
-        "pinhole: optical centre above the belt plane (m); offset_m and across_origin_m place it on the belt", positive),
-    Key("depth_camera", "tilt_along_deg", float, 0.0,
-        "pinhole: optical axis turned from straight down towards downstream, about the across-belt axis (degrees)",
-        lambda v: None if -60 <= v <= 60 else "must be within [-60, 60] degrees"),
-    Key("depth_camera", "tilt_across_deg", float, 0.0,
-        "pinhole: optical axis turned from straight down towards the belt's right edge, about the along-belt axis (degrees)",
-        lambda v: None if -60 <= v <= 60 else "must be within [-60, 60] degrees"),
-    Key("depth_camera", "full_view_height_m", float, 0.25,
-        "pinhole: the depth view is the belt region the camera sees whole up to this height above the belt (m); "
-        "pixel_along_m × pixel_across_m is then the grid the points are measured on", positive),
-    Key("depth_camera", "view_along_m", float, None,
-        "pinhole: length along the belt of the view, a strip centred under the optical centre (m); unset: all the "
-        "camera sees whole. With frames a few cm apart a short strip sees every belt row from nearly straight above",
-        positive, optional=True),
-    Key("fusion", "policy", str, "nir-authoritative",
-        "nir-authoritative: NIR gangue is planned even without depth (from the NIR box, flagged); "
-        "both-agree: a gangue is planned only when the depth camera saw it too", one_of(*POLICIES)),
-    Key("fusion", "min_piece_area_m2", float, 0.0004, "blobs with a smaller area on the belt are specks and ignored (m²)", positive),
-    Key("fusion", "height_percentile", float, 98.0,
-        "piece height h = this percentile of its heights, averaged over 2x2 pixel blocks against noise", _percentile),
-    Key("fusion", "split_depth_m", float, 0.003,
-        "touching pieces are split where the height dips at least this far below the lower of two peaks (m)", positive),
-    Key("fusion", "peak_spacing_m", float, 0.03, "height peaks closer than half this are one piece's (m)", positive),
-    Key("fusion", "gate_m", float, 0.04, "largest centre distance at which a NIR detection and a depth piece can match (m)", positive),
-    Key("fusion", "size_weight", float, 0.25, "weight of the box-size difference (|Δa|+|Δb|) in the matching cost", non_negative),
-    Key("fusion", "nir_wait_m", float, 0.15,
-        "a NIR detection arrives at the latest when its piece's centre is this far past the NIR view line (m)", non_negative),
-    Key("fusion", "decide_by_m", float, None,
-        "every detection is decided (fused or planned alone) at the latest when its centre is this far past the NIR "
+        "back-projected to the belt; 0 or NaN is no reading", one_of(*CAMERA_MODELS))
+    fx_px: float = key(533.3333, "pinhole: focal length along the frame's columns (pixels, raw layout)", positive)
+    fy_px: float = key(533.3333, "pinhole: focal length along the frame's rows (pixels, raw layout)", positive)
+    cx_px: float = key(319.5, "pinhole: principal point, column (pixels from the centre of column 0, raw layout)")
+    cy_px: float = key(239.5, "pinhole: principal point, row (pixels from the centre of row 0, raw layout)")
+    height_m: float = key(1.0, "pinhole: optical centre above the belt plane (m); offset_m and across_origin_m place it on the belt",
+        positive)
+    tilt_along_deg: float = key(0.0, "pinhole: optical axis turned from straight down towards downstream, about the across-belt axis "
+        "(degrees)", _tilt)
+    tilt_across_deg: float = key(0.0, "pinhole: optical axis turned from straight down towards the belt's right edge, about the "
+        "along-belt axis (degrees)", _tilt)
+    full_view_height_m: float = key(0.25, "pinhole: the depth view is the belt region the camera sees whole up to this height above "
+        "the belt (m); pixel_along_m × pixel_across_m is then the grid the points are measured on", positive)
+    view_along_m: float | None = key(None, "pinhole: length along the belt of the view, a strip centred under the optical centre (m); "
+        "unset: all the camera sees whole. With frames a few cm apart a short strip sees every belt row from nearly straight above",
+        positive)
+
+
+@section("fusion")
+class Fusion:
+    """[fusion]"""
+
+    policy: str = key("nir-authoritative", "nir-authoritative: NIR gangue is planned even without depth (from the NIR box, flagged); "
+        "both-agree: a gangue is planned only when the depth camera saw it too", one_of(*POLICIES))
+    min_piece_area_m2: float = key(0.0004, "blobs with a smaller area on the belt are specks and ignored (m²)", positive)
+    height_percentile: float = key(98.0, "piece height h = this percentile of its heights, averaged over 2x2 pixel blocks against noise", _percentile)
+    split_depth_m: float = key(0.003, "touching pieces are split where the height dips at least this far below the lower of two peaks (m)", positive)
+    peak_spacing_m: float = key(0.03, "height peaks closer than half this are one piece's (m)", positive)
+    gate_m: float = key(0.04, "largest centre distance at which a NIR detection and a depth piece can match (m)", positive)
+    size_weight: float = key(0.25, "weight of the box-size difference (|Δa|+|Δb|) in the matching cost", non_negative)
+    nir_wait_m: float = key(0.15, "a NIR detection arrives at the latest when its piece's centre is this far past the NIR view line (m)", non_negative)
+    decide_by_m: float | None = key(None, "every detection is decided (fused or planned alone) at the latest when its centre is this far past the NIR "
         "view line (m); unset: material.max_size_m/2 + 0.05 m past the depth view's downstream edge (or past "
-        "nir_wait_m + gate_m, if later), at most geometry.camera_to_discharge_m − 0.05 m",
-        positive, optional=True),
-    Key("fusion", "nir_only_h_ratio", float, 0.5, "height assumed for a gangue planned from NIR alone, as a share of min(a, b)", positive),
-    Key("fusion", "emit_coal", bool, True, "also emit coal detections (the planner answers them with no plan)"),
-]
+        "nir_wait_m + gate_m, if later), at most geometry.camera_to_discharge_m − 0.05 m", positive)
+    nir_only_h_ratio: float = key(0.5, "height assumed for a gangue planned from NIR alone, as a share of min(a, b)", positive)
+    emit_coal: bool = key(True, "also emit coal detections (the planner answers them with no plan)")
 
 
-def view_camera(cfg: Config) -> "DepthCamera":
+def view_camera(cfg: Config) -> "CameraGeometry":
     """The view the segmenter measures: the camera itself, or a pinhole camera's belt grid."""
-    from host.fusion.camera import DepthCamera
+    from host.fusion.camera import DepthCamera as CameraGeometry
     from host.fusion.pinhole import PinholeView
 
-    cam = DepthCamera.from_config(cfg)
+    cam = CameraGeometry.from_config(cfg)
     if not cam.pinhole:
         return cam
     try:

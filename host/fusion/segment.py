@@ -23,7 +23,7 @@ from typing import Callable
 import numpy as np
 from scipy import ndimage
 
-from host.config import Config
+from foundation.config import Config
 from host.fusion.camera import DepthCamera, FrameError, check_frame, frame_heights, material_threshold
 from host.fusion.masks import EIGHT, any_blocks, crop_spread, smoothed_heights, upsample
 from host.fusion.split import BlobSplitter
