@@ -19,7 +19,8 @@ from hil.belt import US, Belt
 from hil.feeder import Pieces
 from hil.vision import Detections
 from foundation.config import Config
-from hil.scene_render import TruthPiece, renderer_for
+from hil.pinhole_render import renderer_for
+from hil.scene_render import TruthPiece
 from host.fusion.fuser import Fuser
 from host.fusion.keys import view_camera
 from host.planner import wrap_int32

@@ -17,7 +17,7 @@ from typing import Sequence
 
 import numpy as np
 
-from hil.scene_render import NOISE_BANK_FRAMES, TruthPiece
+from hil.scene_render import NOISE_BANK_FRAMES, DepthRenderer, TruthPiece
 from foundation.config import Config
 from host.fusion.camera import DepthCamera
 from host.fusion.pinhole import PinholeView, project, rays
@@ -114,3 +114,11 @@ def _hit(p: TruthPiece, xc: float, yc: float, c: DepthCamera, kx: np.ndarray, ky
         w_wall = w0 + t_wall * dw
         wall = np.where((w_wall <= 0) & (w_wall >= -1), t_wall, inf)
     return np.fmin(np.nan_to_num(dome, nan=np.inf), np.nan_to_num(wall, nan=np.inf))
+
+
+def renderer_for(cfg: Config, noise_m: float = 0.001, dropout: float = 0.0, seed: int = 0,
+                 dtype: type = np.float32) -> "DepthRenderer | PinholeRenderer":
+    """The renderer of the configured depth camera: a height map, or a pinhole's range frames."""
+    if cfg.depth_camera.model == "pinhole":
+        return PinholeRenderer(cfg, noise_m, dropout, seed, dtype)
+    return DepthRenderer(cfg, noise_m, dropout, seed, dtype)

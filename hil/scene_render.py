@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Iterator, Sequence
+from typing import TYPE_CHECKING, Callable, Iterator, Protocol, Sequence
 
 import numpy as np
 
@@ -27,7 +27,6 @@ from host.fusion.camera import DepthCamera
 from host.fusion.keys import view_camera
 
 if TYPE_CHECKING:
-    from hil.pinhole_render import PinholeRenderer
     from host.fusion.fuser import Fuser
 
 POSTURES = ("flat", "oblate", "vertical")
@@ -63,6 +62,14 @@ class TruthPiece:
 
     def lane(self, lane_width_m: float, lanes: int) -> int:
         return min(max(int(self.y_m // lane_width_m), 0), lanes - 1)
+
+
+class Renderer(Protocol):
+    """A depth camera's renderer (height map or pinhole): `cam` is the view the host measures."""
+
+    cam: DepthCamera
+
+    def render(self, pieces: Sequence[TruthPiece], encoder: int, reuse: bool = False) -> np.ndarray: ...
 
 
 NOISE_BANK_FRAMES = 4  # frames' worth of pixel noise drawn once; each frame takes a window of it
@@ -213,16 +220,6 @@ class DepthRenderer:
         return np.ascontiguousarray(cam.raw(out))
 
 
-def renderer_for(cfg: Config, noise_m: float = 0.001, dropout: float = 0.0, seed: int = 0,
-                 dtype: type = np.float32) -> "DepthRenderer | PinholeRenderer":
-    """The renderer of the configured depth camera: a height map, or a pinhole's range frames."""
-    if cfg.depth_camera.model == "pinhole":
-        from hil.pinhole_render import PinholeRenderer
-
-        return PinholeRenderer(cfg, noise_m, dropout, seed, dtype)
-    return DepthRenderer(cfg, noise_m, dropout, seed, dtype)
-
-
 def nir_detection(piece: TruthPiece, cfg: Config, rng: np.random.Generator | None = None,
                   pos_sigma_m: float = 0.0, size_sigma: float = 0.0, class_error: float = 0.0,
                   capture_x_m: float | None = None) -> dict:
@@ -315,7 +312,7 @@ class Scene:
     def truth(self) -> dict[str, TruthPiece]:
         return {p.id: p for p in self.pieces}
 
-    def events(self, renderer: "DepthRenderer | PinholeRenderer") -> Iterator[tuple[str, object, int]]:
+    def events(self, renderer: "Renderer") -> Iterator[tuple[str, object, int]]:
         """("nir", obj, encoder) and ("frame", array, encoder) in encoder order (frames rendered lazily)."""
         ppm = self.cfg.encoder.pulses_per_m
         cam = renderer.cam
@@ -406,7 +403,7 @@ def make_scene(cfg: Config, n: int = 200, touching: float = 0.5, gangue_fraction
     return Scene(pieces, nir, encs, cfg, touching_ids)
 
 
-def run_scene(scene: Scene, fuser: "Fuser", renderer: "DepthRenderer | PinholeRenderer",
+def run_scene(scene: Scene, fuser: "Fuser", renderer: "Renderer",
               skip: Callable[[str, int], bool] | None = None) -> list[dict]:
     """Feed a scene's NIR lines and frames to `fuser` in encoder order; all fused records.
     `skip(kind, encoder)` may drop events (a dead or flaky camera)."""
