@@ -61,3 +61,10 @@ def test_the_reader_resynchronises_on_a_trickling_stream():
     recs[3] = recs[3][:-100]
     items = list(stream_frames(io.BufferedReader(Trickle(b"".join(recs)))))
     assert [i.id for i in items if i.error is None] == ["f0", "f1", "f2", "f4", "f5", "f6", "f7"]
+
+
+def test_a_header_split_across_reads_is_read_whole():
+    recs = b"".join(record(f, 100 * k, f"f{k}") for k, f in enumerate(FRAMES))
+    for step in (1, 7, 61, 200):
+        items = list(stream_frames(io.BufferedReader(Trickle(recs, step), buffer_size=step)))
+        assert [i.error for i in items] == [None] * len(FRAMES), step

@@ -244,8 +244,12 @@ def _read_npy(r: _Reader) -> tuple[np.ndarray | None, str | None]:
     """One NPY array → (array, None), or (None, why) for an array cut short (the next record
     starts inside it, or the stream ends): the reader is then at the next record."""
     fmt = np.lib.format
-    r.fill(len(NPY_MAGIC) + 4)
-    head = io.BytesIO(bytes(r.buf[:min(len(r.buf), 65536 + 12)]))
+    r.fill(12)  # magic, version, the header's length (2 bytes in version 1, 4 in 2)
+    if len(r.buf) >= 12 and r.buf[:6] == NPY_MAGIC:
+        size = (int.from_bytes(r.buf[8:10], "little") + 10 if r.buf[6] == 1
+                else int.from_bytes(r.buf[8:12], "little") + 12)
+        r.fill(min(size, 1 << 20))
+    head = io.BytesIO(bytes(r.buf[:1 << 20]))
     version = fmt.read_magic(head)
     if version == (1, 0):
         shape, fortran, dtype = fmt.read_array_header_1_0(head)

@@ -84,6 +84,8 @@ class Fusion:
     min_piece_area_m2: float = key(0.0004, "blobs with a smaller area on the belt are specks and ignored (m²)", positive)
     height_percentile: float = key(98.0, "piece height h = this percentile of its heights, averaged over 2x2 pixel blocks against noise", _percentile)
     split_depth_m: float = key(0.003, "touching pieces are split where the height dips at least this far below the lower of two peaks (m)", positive)
+    split_step_m: float = key(0.008, "touching pieces are also split along a step: where the height rises at least this much "
+        "from one pixel to the next inside a blob (a low piece against a taller one) (m)", positive)
     peak_spacing_m: float = key(0.03, "height peaks closer than half this are one piece's (m)", positive)
     gate_m: float = key(0.04, "largest centre distance at which a NIR detection and a depth piece can match (m)", positive)
     size_weight: float = key(0.25, "weight of the box-size difference (|Δa|+|Δb|) in the matching cost", non_negative)

@@ -37,6 +37,7 @@ class SegmentParams:
     percentile: float
     split_depth_m: float
     peak_window_px: int
+    split_step_m: float
     max_rows: int  # a blob longer than this is forced out of the carry band
 
     @classmethod
@@ -46,7 +47,7 @@ class SegmentParams:
         window = max(3, int(round(f.peak_spacing_m / min(cam.pixel_along_m, cam.pixel_across_m))) | 1)
         max_rows = int(np.ceil(2 * cfg.material.max_size_m / cam.pixel_along_m))
         return cls(max(1, int(round(f.min_piece_area_m2 / px_area))), f.height_percentile,
-                   f.split_depth_m, window, max_rows)
+                   f.split_depth_m, window, f.split_step_m, max_rows)
 
 
 @dataclass
@@ -79,6 +80,7 @@ class SegmentStats:
     gap_rows: int = 0
     invalid_pixels: int = 0
     overlong: int = 0
+    unsplit: int = 0  # blobs measured whole that are shaped like several pieces (flagged `unsplit`)
 
 
 
@@ -400,6 +402,9 @@ class DepthSegmenter:
                 carry_from = min(carry_from, sl[0].start)
                 continue
             parts, ws = self.splitter.split(region, sl, m, area)
+            if self.splitter.suspect:
+                flags.append("unsplit")
+                self.stats.unsplit += 1
             if len(parts) > 1:
                 flags.append("split")
                 sized = [(pt, int(np.count_nonzero(pt[1]))) for pt in parts]

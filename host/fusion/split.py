@@ -18,6 +18,7 @@ if TYPE_CHECKING:
     from host.fusion.segment import SegmentParams
 
 ELLIPSE_FILL = 0.975  # a blob at least this ellipse-like is taken for one piece without a peak search
+CLUSTER_FILL = 0.90  # a blob less ellipse-like than this (two like circles: 0.89) that is not split is flagged
 
 Part = tuple[tuple[slice, slice], np.ndarray, int]  # (region slice, mask in it, flood label)
 
@@ -28,6 +29,7 @@ class BlobSplitter:
     def __init__(self, params: "SegmentParams", min_height_m: float) -> None:
         self.p = params
         self.min_height_m = min_height_m
+        self.suspect = False  # the last blob split() left whole looks like several pieces
 
     def split(self, region: np.ndarray, sl: tuple[slice, slice], m: np.ndarray, area: int
                ) -> tuple[list[tuple[tuple[slice, slice], np.ndarray, int]], np.ndarray]:
@@ -35,13 +37,23 @@ class BlobSplitter:
         several height peaks (any size: the caller drops specks), else the blob itself — and
         the flood labels over the blob's slice."""
         whole = [(sl, m, 1)], None
-        if area < 2 * self.p.min_area_px or ellipse_fill(m, area) > ELLIPSE_FILL:
+        self.suspect = False
+        if area < 2 * self.p.min_area_px:
+            return whole
+        fill = ellipse_fill(m, area)
+        if fill > ELLIPSE_FILL:
             return whole
         z = np.where(m, region[sl], np.float32(0))
         peaks = self._peaks(z, m)
         if len(peaks) < 2:
-            return whole
-        ws, boxes = self._watershed(z, m, peaks)
+            cut = self._cut(z, m)
+            if cut is None:
+                # shaped like several pieces, but no step or valley between them: flag it
+                self.suspect = fill < CLUSTER_FILL
+                return whole
+            ws, boxes = cut
+        else:
+            ws, boxes = self._watershed(z, m, peaks)
         parts = []
         for j, box in enumerate(boxes, start=1):
             if box is None:
@@ -53,6 +65,39 @@ class BlobSplitter:
             parts.append(((slice(sl[0].start + r.start, sl[0].start + r.stop),
                            slice(sl[1].start + c.start, sl[1].start + c.stop)), pm, j))
         return (parts, ws) if parts else whole
+
+    def _cut(self, z: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, list[tuple[slice, slice] | None]] | None:
+        """Labels and boxes of the pieces of a blob with one height peak that is still several
+        pieces: cut along steps (a pixel with a neighbour higher by `fusion.split_step_m`: a low
+        piece against a taller one) and creases (a pixel lower by `fusion.split_depth_m` than
+        both its neighbours two pixels away across the crease, heights smoothed along it: a
+        valley one or two pixels wide), the rest opened by a pixel (so a gap in a cut line does
+        not join two sides) and labelled; with two or more sizeable parts, the blob is flooded
+        from them by height. None: one piece."""
+        step, depth = np.float32(self.p.split_step_m), np.float32(self.p.split_depth_m)
+        cut = (window_max(z, 3) - z) > step
+        zr = np.zeros_like(z)  # smoothed along columns (a crease running along them)
+        zr[1:-1] = (z[:-2] + z[1:-1] + z[2:]) * np.float32(1 / 3)
+        cut[:, 2:-2] |= (zr[:, :-4] - zr[:, 2:-2] > depth) & (zr[:, 4:] - zr[:, 2:-2] > depth)
+        zc = np.zeros_like(z)
+        zc[:, 1:-1] = (z[:, :-2] + z[:, 1:-1] + z[:, 2:]) * np.float32(1 / 3)
+        cut[2:-2] |= (zc[:-4] - zc[2:-2] > depth) & (zc[4:] - zc[2:-2] > depth)
+        cut &= m
+        if not cut.any():
+            return None
+        seeds = ndimage.binary_erosion(m & ~cut, structure=EIGHT)
+        lab, n = ndimage.label(seeds)
+        if n < 2:
+            return None
+        sizes = np.bincount(lab.ravel(), minlength=n + 1)
+        big = np.flatnonzero(sizes >= max(self.p.min_area_px // 2, 8))
+        big = big[big > 0]
+        if len(big) < 2:
+            return None
+        relabel = np.zeros(n + 1, dtype=np.int32)
+        relabel[big] = np.arange(1, len(big) + 1)
+        ws = flood(-z, relabel[lab], m)
+        return ws, list(ndimage.find_objects(ws, max_label=len(big)))
 
     def _peaks(self, z: np.ndarray, m: np.ndarray) -> list[tuple[int, int]]:
         """Height peaks of a blob that stand at least split_depth above the saddle to any higher
