@@ -376,9 +376,15 @@ def write_scene(out: Path, pieces: list[Piece], camera: str, mode: str, fmt: str
     return frames, nir
 
 
-def config_file(out: Path, camera: str) -> Path:
+STRIP = {"30fps": 0.12, "20fps": 0.16}  # pinhole, overlapping frames: the view a strip under the camera
+
+
+def config_file(out: Path, camera: str, mode: str = "abutting") -> Path:
     lines = []
-    for sec, kv in camera_config(camera).items():
+    cfg = camera_config(camera)
+    if camera == "pinhole" and mode in STRIP:
+        cfg = {"depth_camera": {**cfg["depth_camera"], "view_along_m": STRIP[mode]}}
+    for sec, kv in cfg.items():
         lines.append(f"[{sec}]")
         lines += [f"{k} = {json.dumps(v)}" for k, v in kv.items()]
     lines += ["[belt]", f"speed_mps = {SPEED}"]
@@ -466,7 +472,7 @@ def main() -> None:
             enc0 = 2 ** 31 - 5000 if args.wrap else 0
             with tempfile.TemporaryDirectory() as tmp:
                 frames, nir = write_scene(Path(tmp), pieces, camera, mode, fmt, enc0, seed=args.seed)
-                records, err = fuse(frames, nir, config_file(Path(tmp), camera))
+                records, err = fuse(frames, nir, config_file(Path(tmp), camera, mode))
             res = score(pieces, records, enc0)
             print(f"{camera:10s} {mode:8s} {fmt:6s}: {res.line()}", flush=True)
             if res.failed:

@@ -84,6 +84,9 @@ class SegmentStats:
 
 
 
+HIDDEN_SHARE = 0.5  # of its shadow's length, the most of its footprint a convex piece hides (a dome: 41-50 %, an ellipsoid: 8-17 %)
+
+
 def _mirrored(lo: float, hi: float, mid: float, cam: float, shade: float) -> tuple[float, float]:
     """An extent [lo, hi] seen from `cam` (same units): its far end extended to the mirror of the
     near end about `mid`, by at most `shade` × its distance from the camera (a shadow's length)."""
@@ -479,8 +482,8 @@ class DepthSegmenter:
                 ) -> tuple[float, float, float, float]:
         """Column and belt-row extent of a piece seen by a pinhole camera, its far sides (away
         from the camera, partly hidden behind the piece) restored: mirrored from the near side
-        about the centre of the piece's top (its cells above 90 % of h), at most as far as the
-        shadow of a piece of height h reaches. Along the belt, where the camera was is told by
+        about the centre of the piece's top (its cells above 90 % of h), by at most HIDDEN_SHARE of
+        the length of the shadow of a piece of height h. Along the belt, where the camera was is told by
         the frame row each belt row was taken from."""
         x_cam, y_cam, z_cam = self.seen_from  # type: ignore[misc]
         cam = self.cam
@@ -488,7 +491,7 @@ class DepthSegmenter:
         if not top.any() or h >= 0.95 * z_cam:
             return j0, j1, float(k0), float(k1)
         rows_top, cols_top = np.nonzero(top)
-        shade = h / (z_cam - h)
+        shade = HIDDEN_SHARE * h / (z_cam - h)  # the shadow's length per unit of distance from the camera
         col = (y_cam - cam.across_origin_m) / cam.pixel_across_m - 0.5  # the camera's column
         j0, j1 = _mirrored(j0, j1, j0 + float(cols_top.mean()), col, shade)
         # along: belt rows grow upstream; the frame row of the piece's rows says where they were seen
