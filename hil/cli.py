@@ -73,6 +73,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="trials per belt speed × posture × size (default 3)")
     tr.set_defaults(func=_trials)
 
+    from hil.sweep import register as register_sweep
+
+    sw = register_sweep(hsub, resolve_scenario)
+    add_config_args(sw)
+    _progress_args(sw)
+
 
 def _progress_args(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group()
