@@ -29,7 +29,7 @@ from foundation.config import load_config  # noqa: E402
 from host.fusion.camera import DepthCamera  # noqa: E402
 from host.fusion.segment import DepthSegmenter, SegmentParams  # noqa: E402
 from host.fusion.fuser import Fuser  # noqa: E402
-from hil.scene_render import DepthRenderer, make_scene, nir_detection, pack_pieces  # noqa: E402
+from hil.scene_render import DepthRenderer, make_scene, pack_pieces  # noqa: E402
 
 
 def frames_with(cfg, n_frames: int, per_frame: int, touching: float, seed: int = 0):

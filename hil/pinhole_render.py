@@ -85,8 +85,8 @@ class PinholeRenderer:
         if self.dtype.kind == "f":
             out = counts.astype(self.dtype)
         else:
-            info = np.iinfo(self.dtype)
-            out = np.nan_to_num(np.clip(np.rint(counts), 0, info.max), nan=0).astype(self.dtype)
+            top = float(np.iinfo(self.dtype.type).max)  # type: ignore[type-var]
+            out = np.nan_to_num(np.clip(np.rint(counts), 0, top), nan=0).astype(self.dtype)
         return np.ascontiguousarray(c.raw(out))
 
 

@@ -13,7 +13,7 @@ from hil.scene_render import TruthPiece, make_scene, run_scene, score
 from foundation.config import REPO_CONFIG, load_config
 from host.fusion.camera import DepthCamera
 from host.fusion.fuser import Fuser
-from host.fusion.pinhole import PinholeView, project, rays
+from host.fusion.pinhole import project, rays
 
 # a camera 1 m above the belt's middle that sees the whole 1.2 m belt, measured on a 2.5 mm grid
 PINHOLE = ["depth_camera.model=pinhole", "depth_camera.offset_m=0.9", "depth_camera.across_origin_m=0.6",

@@ -32,11 +32,11 @@ class BlobSplitter:
         self.suspect = False  # the last blob split() left whole looks like several pieces
 
     def split(self, region: np.ndarray, sl: tuple[slice, slice], m: np.ndarray, area: int
-               ) -> tuple[list[tuple[tuple[slice, slice], np.ndarray, int]], np.ndarray]:
+               ) -> tuple[list[Part], np.ndarray | None]:
         """The pieces of one blob as (region slice, mask, flood label) — several when it holds
         several height peaks (any size: the caller drops specks), else the blob itself — and
         the flood labels over the blob's slice."""
-        whole = [(sl, m, 1)], None
+        whole: tuple[list[Part], np.ndarray | None] = [(sl, m, 1)], None
         self.suspect = False
         if area < 2 * self.p.min_area_px:
             return whole
@@ -54,7 +54,7 @@ class BlobSplitter:
             ws, boxes = cut
         else:
             ws, boxes = self._watershed(z, m, peaks)
-        parts = []
+        parts: list[Part] = []
         for j, box in enumerate(boxes, start=1):
             if box is None:
                 continue
