@@ -29,9 +29,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                "  flexsort fuse --nir nir.jsonl --frames frames/ | flexsort plan\n"
                "  camera-driver | flexsort fuse --nir nir.jsonl --frames - --stats > fused.jsonl\n"
                "  flexsort fuse --nir tcp://0.0.0.0:5601 --frames tcp://0.0.0.0:5602 | flexsort plan\n"
-               "frames/: *.npy or 16-bit *.png height maps (depth_camera.unit_m per count), with index.csv "
-               "(file,encoder) or 'enc<COUNT>' in each file name.\n"
-               "A frame stream: per frame one JSON line {\"encoder\": N} and then one .npy array.\n"
+               "frames/: *.npy or 16-bit *.png height maps (depth_camera.unit_m per count), or range frames of a "
+               "pinhole camera (depth_camera.model = \"pinhole\": mm along the optical axis, 0 = no reading), with "
+               "index.csv (file,encoder) or 'enc<COUNT>' in each file name.\n"
+               "A frame stream: per frame one JSON line {\"encoder\": N} and then one .npy array; after a broken "
+               "record the reader goes on at the next valid one.\n"
                "Ends when both inputs have ended; with a tcp:// input on SIGINT/SIGTERM.",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     add_config_args(p)
