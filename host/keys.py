@@ -3,6 +3,7 @@ the model's coefficients. The planner reads them; the HIL's plant keeps its own 
 from __future__ import annotations
 
 from foundation.config import key, non_negative, positive, section
+from host.compensation import parse_table
 
 
 @section("belt")
@@ -49,7 +50,8 @@ class Nozzles:
     min_blow_s: float = key(0.005, "shortest blow the valves can make (s)", positive)
     max_blow_s: float = key(0.100, "longest blow allowed (s)", positive)
     default_blow_s: float = key(0.020, "t_q used to solve the force F* (eq. 26) (s)", positive)
-    open_latency_s: float = key(0.004, "valve opening latency the planner compensates (s)", non_negative)
+    open_latency_s: float = key(0.004, "valve opening latency (coil on → air on) the planner compensates in the fire pulse, to which it adds half of plc.scan_s (the PLC opens at the first scan at or past the pulse) (s)", non_negative)
+    close_latency_s: float = key(0.003, "valve closing latency (coil off → air off) the planner compensates: it holds the coil for t_q + open_latency_s − close_latency_s − plc.scan_s/2, since the PLC closes at the first scan at or past that time (s)", non_negative)
 
 
 @section("material")
@@ -68,6 +70,8 @@ class ModelCoefficients:
     k1: float = key(0.85, "eq. (28): coefficient of x0", positive)
     k2: float = key(0.764, "eq. (28): coefficient of x_q", positive)
     b1: float = key(0.00487, "eq. (28): constant (m)")
+    x0_offset_m: float = key(0.0, "beyond the paper: the pre-blow throw's correction is k1·x0 + x0_offset_m (m), in eq. (28) and in the fire pulse; `flexsort calibrate` fits it with k1 by least squares from trials at one speed (the paper's eq. (29), k1 = mean of the ratios, leaves it 0: --pooled)")
+    compensation: tuple[dict[str, float], ...] = key((), "eq. (28)'s k1, k2, b1 per belt speed: an array of tables [[model.compensation]] with speed_mps, k1, k2, b1 and optionally x0_offset_m (what `flexsort calibrate --write` writes from trials at several speeds), interpolated linearly in speed and held at the end rows; with rows it overrides model.k1, k2, b1, x0_offset_m", parse=parse_table)
 
 
 
