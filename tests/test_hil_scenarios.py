@@ -38,7 +38,7 @@ FIGURES = readme_figures()
 
 
 def test_every_scenario_has_a_readme_figure():
-    assert set(FIGURES) == set(SCENARIOS)
+    assert set(FIGURES) - OWN_TESTS == set(SCENARIOS)  # faults has its row too, judged by its own tests
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
