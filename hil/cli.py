@@ -5,6 +5,7 @@ import argparse
 import json
 import math
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from foundation.errors import UsageError
@@ -105,7 +106,7 @@ def resolve_scenario(name: str) -> Path:
     raise UsageError(f"hil: no scenario {name!r} (a file, or one of: {known})")
 
 
-def scenario_config(args: argparse.Namespace, extra: list[str] = ()) -> tuple[Config, str]:
+def scenario_config(args: argparse.Namespace, extra: Sequence[str] = ()) -> tuple[Config, str]:
     if args.scenario and args.config:
         raise UsageError("hil: give the scenario either as SCENARIO or with --config, not both")
     name = args.scenario or args.config
@@ -184,7 +185,7 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
-def _num(v, nd: int = 4) -> str:
+def _num(v: float | None, nd: int = 4) -> str:
     return "-" if v is None else f"{v:.{nd}f}"
 
 

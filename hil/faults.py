@@ -33,7 +33,7 @@ from host.download_core import Event, Lost, Published, Resent
 from plc_logic.codec import FireRecord
 
 Window = tuple[int, int]  # [from µs, until µs)
-Arrival = tuple[int, str, Any]
+Arrival = tuple[int, str, "np.ndarray | int"]  # ("nir", piece indices) per NIR frame, ("depth", encoder at capture)
 
 
 def _window(f: dict[str, Any]) -> Window:

@@ -18,6 +18,7 @@ import sys
 import tempfile
 import zipfile
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -75,7 +76,7 @@ class PlantFmu:
         addLoggerProxy(ctypes.byref(cb))
         self.callbacks = cb
 
-    def _log(self, env, instance: bytes, status: int, category: bytes, message: bytes) -> None:
+    def _log(self, env: object, instance: bytes, status: int, category: bytes, message: bytes) -> None:
         self.messages.append(message.decode("utf-8", "replace") if message else "")
 
     def failed(self, what: object) -> str:
@@ -178,13 +179,20 @@ def _open(src: Path, name: str, digest: str) -> PlantFmu:
     if not _binary(unzipdir, md).is_file():
         if not md.buildConfigurations:
             raise ConfigError(f"{KEY}: {name}: no binary for {fmpy.platform} and no sources to build one")
+        extracted = unzipdir
+
+        def copy_extracted_and_build(d: Path) -> None:
+            shutil.copytree(extracted, d, dirs_exist_ok=True)
+            _build(d, name)
+
+        def copy_sources_and_build(d: Path) -> None:
+            shutil.copytree(src, d, dirs_exist_ok=True, ignore=shutil.ignore_patterns("binaries", "__pycache__"))
+            _build(d, name)
+
         if src.is_file():  # an extracted copy in the cache: build there
-            unzipdir = _cached(src, digest + "-built", lambda d: (shutil.copytree(unzipdir, d, dirs_exist_ok=True),
-                                                                   _build(d, name)))
+            unzipdir = _cached(src, digest + "-built", copy_extracted_and_build)
         else:
-            unzipdir = _cached(src, digest, lambda d: (shutil.copytree(src, d, dirs_exist_ok=True,
-                                                                       ignore=shutil.ignore_patterns("binaries", "__pycache__")),
-                                                       _build(d, name)))
+            unzipdir = _cached(src, digest, copy_sources_and_build)
     try:
         slave = FMU2Slave(guid=md.guid, unzipDirectory=str(unzipdir),
                           modelIdentifier=md.coSimulation.modelIdentifier, instanceName="piece")
@@ -199,7 +207,7 @@ def _open(src: Path, name: str, digest: str) -> PlantFmu:
     return fmu
 
 
-def _cached(src: Path, digest: str, make) -> Path:
+def _cached(src: Path, digest: str, make: Callable[[Path], None]) -> Path:
     """cache/fmu/<stem>-<digest>: made once by `make(folder)` in a scratch folder, then renamed into
     place (two processes building at once: the first rename wins, the other's copy is dropped)."""
     root = cache_root() / "fmu"

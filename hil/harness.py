@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Generator
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +17,7 @@ import simpy
 from hil import fates, feeder, plant, vision
 from hil.belt import US, Belt
 from hil.depth_path import DepthPath
-from hil.faults import Injector, Ledger
+from hil.faults import Arrival, Injector, Ledger
 from hil.feeder import Pieces
 from hil.host import Host, PlanLog
 from hil.plc import SoftPlc
@@ -64,7 +65,7 @@ def _streams(seed: int) -> dict[str, np.random.Generator]:
     return {n: np.random.default_rng(s) for n, s in zip(names, np.random.SeedSequence(seed).spawn(len(names)))}
 
 
-def deliver(env: simpy.Environment, arrivals: list[tuple[int, str, object]], store: simpy.Store):
+def deliver(env: simpy.Environment, arrivals: list[Arrival], store: simpy.Store) -> Generator[simpy.Event, None, None]:
     """The cameras' output reaching the host, in arrival order: ("nir", piece ids) per NIR frame,
     ("depth", encoder at capture) per depth frame."""
     for at, kind, item in arrivals:
@@ -84,7 +85,7 @@ class Setup:
     det: vision.Detections
     t_edge: np.ndarray  # µs at which each piece's centre passes the discharge edge
     end_us: int
-    arrivals: list[tuple[int, str, object]]
+    arrivals: list[Arrival]
     depth: DepthPath | None
     wall0: float
 
@@ -101,7 +102,7 @@ def prepare(cfg: Config) -> Setup:
     det = vision.observe(cfg, belt, pieces, rng["vision"])
     t_edge = belt.time_at_travel(pieces.s_cam_m + cfg.geometry.camera_to_discharge_m)
     end_us = int(max(cfg.sim.duration_s * US, float(np.max(t_edge, initial=0.0))) + TAIL_S * US)
-    arrivals = [(at, "nir", idx) for at, idx in vision.frame_batches(det)]
+    arrivals: list[Arrival] = [(at, "nir", idx) for at, idx in vision.frame_batches(det)]
     depth = None
     if cfg.vision.depth_frames and cfg.host.strategy != "nir-fixed":
         depth = DepthPath(cfg, belt, pieces, det, rng["depth"])

@@ -2,6 +2,8 @@
 [plant], [bins]. The planner never reads [plant], [valves] or [bins]: they are the truth."""
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from foundation.errors import ConfigError
 from foundation.config import Config, fraction, key, non_negative, one_of, positive, section, validator
 from hil.fault_table import check_against, parse_faults
@@ -9,7 +11,7 @@ from hil.fault_table import check_against, parse_faults
 STRATEGIES = ("nir-fixed", "depth-fixed", "flexible")
 
 
-def _int_range(lo: int, hi: int):
+def _int_range(lo: int, hi: int) -> Callable[[int], str | None]:
     def check(v: int) -> str | None:
         return None if lo <= v <= hi else f"must be within [{lo}, {hi}]"
 

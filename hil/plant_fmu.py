@@ -53,11 +53,11 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
     vr_in = (ctypes.c_uint * 2)(*[fmu.vr[k] for k in INPUTS])
     vr_out = (ctypes.c_uint * 4)(*[fmu.vr[k] for k in OUTPUTS])
     par = (ctypes.c_double * len(names))()
-    par_np = np.frombuffer(par)
+    par_np = np.ctypeslib.as_array(par)
     inp = (ctypes.c_double * (2 * P))()
-    inp_np = np.frombuffer(inp).reshape(P, 2)
+    inp_np = np.ctypeslib.as_array(inp).reshape(P, 2)
     out = (ctypes.c_double * (4 * P))()
-    out_np = np.frombuffer(out).reshape(P, 4)  # the FMU's outputs are the state: x, z, vx, vz
+    out_np = np.ctypeslib.as_array(out).reshape(P, 4)  # the FMU's outputs are the state: x, z, vx, vz
     dp = ctypes.POINTER(ctypes.c_double)
     in_ref = [ctypes.cast(ctypes.addressof(inp) + 16 * k, dp) for k in range(P)]
     out_ref = [ctypes.cast(ctypes.addressof(out) + 32 * k, dp) for k in range(P)]

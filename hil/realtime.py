@@ -11,15 +11,19 @@ it publishes plans, bumps the heartbeat and reads the fire log back.
 from __future__ import annotations
 
 import time
+from collections.abc import Generator
 
+import numpy as np
 import simpy
 import simpy.rt
 
 from hil.belt import US
+from hil.depth_path import DepthPath
 from hil.faults import Ledger
 from hil.harness import Run, advance, deliver, finish, prepare
 from hil.host import Host
 from hil.valves import ValveBank
+from hil.vision import Detections
 from foundation.errors import UsageError
 from foundation.config import Config
 from host.download import DownloadError, Downloader
@@ -34,26 +38,27 @@ from plc_logic.soft_plc import SoftPlc as PlcServer
 class RealtimeHost(Host):
     """The host of the rig with the real downloader in place of the emulated link."""
 
-    def __init__(self, env: simpy.Environment, cfg: Config, downloader: Downloader, layout: Layout, *args):
+    def __init__(self, env: simpy.Environment, cfg: Config, downloader: Downloader, layout: Layout,
+                 lanes: np.ndarray, det: Detections, depth: DepthPath | None = None):
         self.dl = downloader
         self.polled: dict[int, FireRecord] = {}
         self.errors: list[str] = []
-        super().__init__(env, cfg, None, None, *args, layout=layout)
+        super().__init__(env, cfg, None, None, lanes, det, depth, layout=layout)
         env.process(self.poll())
 
-    def beat(self):
+    def beat(self) -> Generator[simpy.Event, None, None]:
         while True:
             yield self.env.timeout(self.heartbeat_us // 2)
             yield from self._stalled()
             self.dl.tick()
 
-    def poll(self):
+    def poll(self) -> Generator[simpy.Event, None, None]:
         while True:
             yield self.env.timeout(self.poll_us)
             for rec, _ in self.dl.poll():
                 self.polled[rec.seq] = rec
 
-    def download(self, pieces: list[int]):
+    def download(self, pieces: list[int]) -> Generator[simpy.Event, None, None]:
         log = self.log
         for i in pieces:
             e = self._entry(i, 0)
@@ -65,7 +70,7 @@ class RealtimeHost(Host):
         except DownloadError as e:  # a full ring for too long: the plans are lost, the line goes on
             self.errors.append(str(e))
             log.dropped[pieces] = True
-            self.dl.queue.clear()
+            self.dl.core.drop_queued("ring_full", str(e))  # each reported lost
         log.published_us[pieces] = self.env.now
         self.requests += 1
         yield self.env.timeout(0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -13,6 +14,9 @@ from hil.metrics import BINS, bin_of, hit_of, onset_floor_mm
 from host.model import POSTURES
 from host.planner import coil_offset_s, wrap_int32
 from plc_logic.layout import FLAG
+
+if TYPE_CHECKING:  # matplotlib is imported when plotting only
+    from matplotlib.figure import Figure
 
 COLUMNS = [
     # truth
@@ -122,8 +126,8 @@ def _plots(run: Run, metrics: dict, out: Path) -> list[Path]:
     g = run.pieces.gangue
     hi = np.nanpercentile(x, 99.5) if np.isfinite(x).any() else 3.0
     edges = np.linspace(0.0, max(hi, b.gangue_min_m) * 1.05, 80)
-    ax.hist(x[~g], bins=edges, alpha=0.6, label=f"coal ({int((~g).sum())})")
-    ax.hist(x[g], bins=edges, alpha=0.6, label=f"gangue ({int(g.sum())})")
+    ax.hist(x[~g], bins=edges.tolist(), alpha=0.6, label=f"coal ({int((~g).sum())})")
+    ax.hist(x[g], bins=edges.tolist(), alpha=0.6, label=f"gangue ({int(g.sum())})")
     ax.axvline(b.gangue_min_m, color="k", lw=1)
     ax.axvline(b.gangue_max_m, color="k", lw=1)
     ax.axvline(cfg.geometry.target_m, color="r", lw=0.8, ls=":", label="target")
@@ -162,7 +166,7 @@ def _plots(run: Run, metrics: dict, out: Path) -> list[Path]:
     return files
 
 
-def _save(fig, path: Path) -> Path:
+def _save(fig: Figure, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     import matplotlib.pyplot as plt

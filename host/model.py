@@ -165,9 +165,10 @@ def check_geometry(cfg: Config) -> None:
         raise ConfigError(
             f"geometry.nozzle_axis_below_belt_m: h0 = {model.h0_base:.4f} m <= 0 at h_g = 0 "
             f"(θ = {model.theta_deg:.1f}°): the nozzle axis is above the trajectory")
-    if model.h0(cfg.material.max_size_m) >= model.hp:
+    h0_largest = float(model.h0(np.array(cfg.material.max_size_m)))
+    if h0_largest >= model.hp:
         raise ConfigError("geometry.fall_height_m: must exceed h0 of the largest gangue "
-                          f"({float(model.h0(cfg.material.max_size_m)):.4f} m)")
+                          f"({h0_largest:.4f} m)")
     unblown = float(model.xr_unblown(np.array(0.0)))
     if cfg.geometry.target_m <= unblown:
         raise ConfigError(f"geometry.target_m: {cfg.geometry.target_m} m is reached without a blow "

@@ -126,8 +126,8 @@ class Planner:
         self.masks = mask_table(n.grid_rows, n.grid_cols, n.max_ports)
 
     def plan(self, a: np.ndarray, b: np.ndarray, h: np.ndarray, x_m: np.ndarray,
-             encoder: np.ndarray, force_ports: np.ndarray | None = None,
-             force_blow_s: np.ndarray | None = None) -> Plans:
+             encoder: np.ndarray, force_ports: int | np.ndarray | None = None,
+             force_blow_s: float | np.ndarray | None = None) -> Plans:
         """Plan gangue with box sides a (along), b (across), height h, centre x_m from the camera
         line and the encoder count at capture. `force_ports`/`force_blow_s` fix the ports or the
         blow time (the fixed-blow strategies of the HIL ablation) instead of solving them."""

@@ -7,8 +7,8 @@ import re
 from dataclasses import dataclass
 from urllib.parse import parse_qsl, urlsplit
 
-SCHEMES = {
-    # scheme: (default port, {param: (default, low, high)})
+# scheme: (default port, {param: (default, low, high)}); a None default (s7's db) is the caller's `default_db`
+SCHEMES: dict[str, tuple[int | None, dict[str, tuple[int | None, int, int]]]] = {
     "s7": (102, {"rack": (0, 0, 7), "slot": (1, 0, 31), "db": (None, 1, 65535)}),
     "modbus+tcp": (502, {"unit": (1, 0, 255), "base": (0, 0, 65535)}),
     "modbus+rtu": (None, {"baud": (115200, 50, 4000000), "unit": (1, 1, 247), "base": (0, 0, 65535),
@@ -28,7 +28,7 @@ class PlcUrl:
     port: int | None
     params: tuple[tuple[str, int | str], ...]
 
-    def get(self, name: str):
+    def get(self, name: str) -> int | str:
         return dict(self.params)[name]
 
     def __str__(self) -> str:
@@ -68,7 +68,7 @@ def parse_url(text: str, default_db: int = 1) -> PlcUrl:
         params[name] = v
     for name, (default, _, _) in spec.items():
         if name not in params:
-            params[name] = default_db if name == "db" else default
+            params[name] = default_db if default is None else default
     if scheme == "modbus+rtu":
         params.setdefault("parity", "N")
         host = (parts.netloc + parts.path) if parts.netloc else parts.path
@@ -81,11 +81,11 @@ def parse_url(text: str, default_db: int = 1) -> PlcUrl:
     if parts.path not in ("", "/"):
         raise UrlError(f"{text!r}: unexpected path {parts.path!r}")
     try:
-        host, port = parts.hostname, parts.port
+        hostname, port = parts.hostname, parts.port
     except ValueError as e:
         raise UrlError(f"{text!r}: bad port ({e})") from None
-    if not host:
+    if not hostname:
         raise UrlError(f"{text!r}: no host (e.g. {scheme}://192.168.0.10)")
     order = list(spec)
-    return PlcUrl(scheme, host, default_port if port is None else port,
+    return PlcUrl(scheme, hostname, default_port if port is None else port,
                   tuple(sorted(params.items(), key=lambda kv: order.index(kv[0]))))
