@@ -1,16 +1,18 @@
-"""Depth segmentation throughput and frame → fused-detection latency (issue 5).
+"""Fusion speed in every frame mode (30, 20 frames/s, abutting) beside a straightforward and a
+label-only baseline; the older fixed case of 20 pieces a frame (issue 5).
 
-640x480 uint16 depth frames with 20 pieces each, abutting (every row of every frame is new,
-the worst case), with no touching pieces and with 30 % of them touching. The fusion path
-(`DepthSegmenter`) is measured beside a straightforward baseline in the same run: full-
+Frame modes: a 1.4 m/s feed through `Fuser.feed_frame` (frame in → fused detections out, NIR
+lines fed in encoder order), CPU time per frame, beside the straightforward baseline (full-
 resolution labelling, one full-frame mask per object, np.percentile, and a distance-transform
-watershed (skimage) on every blob with several distance peaks. One core (BLAS threads 1).
-Latency: time inside `Fuser.feed_frame` for a frame that completes pieces whose NIR lines
-have arrived (the usual set-up: NIR camera upstream), i.e. frame in → fused detections out.
+watershed (skimage) on every blob with several distance peaks) and a label-only one (no split
+of touching pieces), both on full frames in the same run. One core (BLAS threads 1).
+The fixed case: 640x480 uint16 frames with 20 pieces each, abutting (every row new), with no
+touching pieces and with 30 % of them touching, `DepthSegmenter` beside the straightforward
+baseline.
 Rendering (the HIL's and the tests' synthetic frames): `DepthRenderer.render` beside a
 straightforward renderer (every piece in float64, fresh normals for every pixel of every frame).
 
-    .venv/bin/python benchmarks/bench_fusion.py [--frames 60]
+    .venv/bin/python benchmarks/bench_fusion.py [--frames 60] [--pieces 300]
 """
 from __future__ import annotations
 
@@ -166,26 +168,6 @@ def run_baseline(cfg):
     return go
 
 
-def latency(cfg, fps: float, n: int = 300) -> tuple[np.ndarray, int]:
-    """feed_frame durations (ms) of the frames that emitted fused detections, at 30 fps."""
-    scene = make_scene(cfg, n=n, touching=0.3, fps=fps, seed=3)
-    r = DepthRenderer(cfg, noise_m=0.001, seed=1, dtype=np.uint16)
-    events = list(scene.events(r))
-    fuser = Fuser(cfg)
-    out, emitted = [], 0
-    for kind, obj, enc in events:
-        if kind == "nir":
-            fuser.feed_nir(obj)
-            continue
-        t = time.perf_counter()
-        res = fuser.feed_frame(obj, enc)
-        dt = time.perf_counter() - t
-        if res:
-            out.append(dt * 1e3)
-            emitted += len(res)
-    return np.array(out), emitted
-
-
 def baseline_label(cam: DepthCamera, frame: np.ndarray, min_px: int) -> int:
     """The leanest straightforward way (no splitting of touching pieces): threshold, label,
     and per object its box and a percentile height."""
@@ -271,8 +253,8 @@ def main() -> None:
     ours, base = render_rates(cfg, max(10, args.frames // 3))
     print(f"render 640x480 uint16, 20 pieces (30 % touching), 1 mm noise: DepthRenderer {ours:.2f} ms/frame CPU, "
           f"straightforward {base:.2f} ms ({base / ours:.1f}x)")
-    print("target: >= 3x the baseline in every frame mode, frame in -> fused out p99 <= 5 ms; wall-clock "
-          "figures, so a loaded machine reads slower")
+    print("target: >= 3x the baseline in every frame mode, frame in -> fused out p99 <= 5 ms (frame modes: CPU "
+          "time; the fixed case: frames/s and ms from wall time, so a loaded machine reads slower)")
 
 
 if __name__ == "__main__":
