@@ -1,5 +1,5 @@
 """The model (host.model) pinned equation by equation to values worked out by hand, plus the
-properties DESIGN §1 promises (monotone in the impulse, inverse = forward).
+properties README "Planner" promises (monotone in the impulse, inverse = forward).
 
 Hand-worked case A (default line.toml): v0 = 1.4 m/s, a = b = h = 0.1 m.
   θ = 30 + 35·0.4 = 44°; sin θ = 0.694658, cos θ = 0.719340

@@ -1,4 +1,4 @@
-"""The reference function block, rule by rule (DESIGN §4), on the byte image."""
+"""The reference function block, rule by rule (README "PLC"), on the byte image."""
 from __future__ import annotations
 
 import random
