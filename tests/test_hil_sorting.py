@@ -36,7 +36,7 @@ def test_same_seed_same_run_other_seed_other_run():
     a = run(load_config(PAPER, ["sim.duration_s=15"]), progress=False)
     b = run(load_config(PAPER, ["sim.duration_s=15"]), progress=False)
     c = run(load_config(PAPER, ["sim.duration_s=15", "sim.seed=2"]), progress=False)
-    ma, mb, mc = metrics(a), metrics(b), metrics(c)
+    ma, mb = metrics(a), metrics(b)
     for m in (ma, mb):
         m.pop("wall_seconds"), m.pop("real_time_factor")
     assert ma == mb
