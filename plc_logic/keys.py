@@ -30,6 +30,7 @@ class Plc:
     reconnect_timeout_s: float = key(5.0, "the host retries a lost PLC connection this long before it gives up (s)", positive)
     timeout_s: float = key(1.0, "timeout of one protocol request (s)", positive)
     poll_s: float = key(0.01, "fire-log polling period of `plc download --wait` and `serve` (s)", positive)
+    client_idle_s: float = key(60.0, "`plc emulate` closes a client connection that sent nothing for this long (s; a host polls or beats far more often)", positive)
 
 
 @validator

@@ -7,9 +7,15 @@ function block scanning it in real time, and an encoder advancing at the belt sp
     plc.stop()
 
 Servers: S7 (python-snap7's Server, the DB registered by its number), Modbus TCP and RTU
-(pymodbus's server, the image on holding registers from `base`). A request that would write a
-PLC-owned byte is refused (S7 error / Modbus illegal address) and reported through `note`: a
-host must never write one. The scan holds the image lock, so a scan never sees half a request.
+(pymodbus's server, the image on holding registers from `base`). Over TCP the clients reach the
+server through `plc_logic.gate.Gate` (idle clients closed after plc.client_idle_s, at most
+MAX_CLIENTS at once, both noted). Every way to write the image passes the ownership guard or is
+refused, and each refusal is reported through `note` (README "Soft PLC hardening"): an S7 write
+var job is answered here item by item (an item touching a PLC-owned byte gets "access denied",
+the others are written, all under the image lock); S7 block download is refused; Modbus
+register writes (FC 6, 16, 22, 23) pass the guard in the server's callback (illegal address),
+coil writes (FC 5, 15) are refused (the image has no coils). The scan holds the image lock, so
+a scan never sees half a request.
 """
 from __future__ import annotations
 
@@ -21,12 +27,16 @@ import time
 from typing import Callable
 
 from foundation.config import Config
-from plc_logic.plc_url import PlcUrl
+from plc_logic import s7_pdu
 from plc_logic.codec import Codec, FireRecord
+from plc_logic.gate import Gate, mbap_frame, tpkt_frame
+from plc_logic.plc_url import PlcUrl
 from plc_logic.function_block import FunctionBlock, ValveEvent
 from plc_logic.layout import PLC, Layout
 
 MAX_LAG_S = 0.1  # scans later than this behind real time are dropped
+MAX_CLIENTS = 64  # connections at once (python-snap7's default); more are refused with a note
+COILS = (5, 15)  # Modbus coil writes: the image has no coils
 
 
 class SoftPlc:
@@ -48,6 +58,7 @@ class SoftPlc:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._server = None
+        self._gate: Gate | None = None
         self.scans = self.overruns = self.refused = 0
         self.t0 = time.monotonic()
 
@@ -56,58 +67,92 @@ class SoftPlc:
         """Whether bytes [offset, offset + size) touch a PLC-owned byte."""
         return any(a < offset + size and offset < b for a, b in self._plc_ranges)
 
-    def _refuse(self, what: str) -> None:
+    def _refuse(self, what: str, why: str = "it covers PLC-owned bytes (see `flexsort plc layout --json`)") -> None:
         self.refused += 1
-        self.note(f"refused {what}: it covers PLC-owned bytes (see `flexsort plc layout --json`)")
+        self.note(f"refused {what}: {why}")
 
     # --- servers ------------------------------------------------------------------------------
     def start(self) -> PlcUrl:
-        """Start the protocol server; the URL it listens on (the real port when 0 was asked)."""
-        if self.url.port:  # both servers set SO_REUSEPORT: a second one would share the port silently
-            try:
-                with socket.socket() as probe:
-                    probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT is no owner
-                    probe.bind((socket.gethostbyname(self.url.host), self.url.port))
-            except OSError as e:
-                raise OSError(f"port {self.url.port}: {e.strerror or e}") from None
-        if self.url.scheme == "s7":
-            url = self._start_s7()
+        """Start the protocol server (behind the gate over TCP); the URL it listens on (the real
+        port when 0 was asked)."""
+        u = self.url
+        if u.scheme == "modbus+rtu":
+            self.url = self._start_modbus(u)
+            return self.url
+        try:
+            address = socket.gethostbyname(u.host)
+        except OSError as e:
+            raise OSError(f"cannot resolve {u.host!r}: {e}") from None
+        try:
+            gate_socket = socket.create_server((address, u.port or 0))
+        except OSError as e:
+            raise OSError(f"port {u.port}: {e.strerror or e}") from None
+        inner = PlcUrl(u.scheme, "127.0.0.1", 0, u.params)
+        if u.scheme == "s7":
+            inner_url, frame, answer = self._start_s7(inner), tpkt_frame, self._s7_answer
         else:
-            url = self._start_modbus()
-        self.url = url
-        return url
+            inner_url, frame, answer = self._start_modbus(inner), mbap_frame, lambda request: None
+        self._gate = Gate(gate_socket, ("127.0.0.1", inner_url.port), frame, answer,
+                          idle_s=self.cfg.plc.client_idle_s, max_clients=MAX_CLIENTS, note=self.note)
+        self.url = PlcUrl(u.scheme, u.host, self._gate.port, u.params)
+        return self.url
 
-    def _start_s7(self) -> PlcUrl:
+    def _start_s7(self, url: PlcUrl) -> PlcUrl:
         from snap7.server import Server
         from snap7.type import SrvArea
 
-        plc = self
-
-        class GuardedServer(Server):
-            def _write_to_memory_area(self, area, db_number, start, write_data):  # noqa: ANN001
-                if plc.plc_owned(start, len(write_data)):
-                    plc._refuse(f"an S7 write of DB{db_number}.DBB{start} ({len(write_data)} bytes)")
-                    return False
-                return super()._write_to_memory_area(area, db_number, start, write_data)
-
-        server = GuardedServer(log=False)
-        db = int(self.url.get("db"))
-        server.register_area(SrvArea.DB, db, self.image)
-        self.lock = server.area_locks[next(k for k in server.area_locks if k[1] == db)]
-        try:
-            address = socket.gethostbyname(self.url.host)
-        except OSError as e:
-            raise OSError(f"cannot resolve {self.url.host!r}: {e}") from None
-        server.start_to(address, self.url.port)
+        server = Server(log=False, max_clients=MAX_CLIENTS + 1)
+        self.db = int(url.get("db"))
+        server.register_area(SrvArea.DB, self.db, self.image)
+        self.lock = server.area_locks[next(k for k in server.area_locks if k[1] == self.db)]
+        server.start_to(url.host, 0)
         self._server = server
-        port = server.server_socket.getsockname()[1]
-        return PlcUrl(self.url.scheme, self.url.host, port, self.url.params)
+        return PlcUrl(url.scheme, url.host, server.server_socket.getsockname()[1], url.params)
 
-    def _start_modbus(self) -> PlcUrl:
+    def _s7_answer(self, frame: bytes) -> bytes | None:
+        """The soft PLC's own answer to an S7 request that could write the block (None: the
+        server answers)."""
+        job = s7_pdu.parse(frame)
+        if job is None:
+            return None
+        if job.pdu_type == s7_pdu.ACK_DATA or job.function in s7_pdu.DOWNLOAD:
+            what = s7_pdu.DOWNLOAD.get(job.function, "a download reply")  # type: ignore[arg-type]
+            self._refuse(f"an S7 block download ({what})", "block download writes the whole data block")
+            return s7_pdu.error_ack(job.sequence, job.function)
+        if job.function != s7_pdu.WRITE_VAR:
+            return None
+        if job.malformed:
+            self._refuse("an S7 write", job.malformed)
+            return s7_pdu.error_ack(job.sequence, job.function, 0x8500)
+        codes, refused = [], []
+        image = self.image
+        with self.lock:
+            for k, it in enumerate(job.items):
+                size = 1 if it.bit is not None else len(it.data)
+                if it.area != s7_pdu.AREA_DB or it.db != self.db:
+                    codes.append(s7_pdu.NO_OBJECT)
+                elif it.offset + size > len(image):
+                    codes.append(s7_pdu.BAD_ADDRESS)
+                elif self.plc_owned(it.offset, size):
+                    codes.append(s7_pdu.ACCESS_DENIED)
+                    where = f"an S7 write of DB{it.db}.DBB{it.offset} ({size} bytes)"
+                    refused.append(where if len(job.items) == 1 else f"item {k + 1} of {len(job.items)} of {where}")
+                else:
+                    if it.bit is None:
+                        image[it.offset:it.offset + size] = it.data
+                    else:
+                        mask = 1 << it.bit
+                        image[it.offset] = (image[it.offset] | mask) if it.data[0] & 1 else (image[it.offset] & ~mask)
+                    codes.append(s7_pdu.OK)
+        for what in refused:
+            self._refuse(what)
+        return s7_pdu.write_ack(job.sequence, codes)
+
+    def _start_modbus(self, url: PlcUrl) -> PlcUrl:
         from pymodbus.constants import ExcCodes
         from pymodbus.simulator import DataType, SimData, SimDevice
 
-        base = int(self.url.get("base"))
+        base = int(url.get("base"))
         nregs = (self.layout.size + 1) // 2
         if base + nregs > 65536:
             raise OSError(f"base {base} + {nregs} registers is beyond register 65535")
@@ -120,16 +165,19 @@ class SoftPlc:
                     regs = struct.unpack_from(f">{count}H", image, off)
                 registers[address - start:address - start + count] = regs
                 return None
+            if fc in COILS:
+                self._refuse(f"a Modbus coil write (function {fc}) at {address}", "the data block has no coils")
+                return ExcCodes.ILLEGAL_FUNCTION
             if self.plc_owned(off, 2 * len(values)):
-                self._refuse(f"a Modbus write of {len(values)} registers at {address}")
+                self._refuse(f"a Modbus write (function {fc}) of {len(values)} registers at {address}")
                 return ExcCodes.ILLEGAL_ADDRESS
             with self.lock:
                 struct.pack_into(f">{len(values)}H", image, off, *values)
             return None
 
-        device = SimDevice(id=int(self.url.get("unit")), action=action,
+        device = SimDevice(id=int(url.get("unit")), action=action,
                            simdata=[SimData(address=base, count=nregs, values=0, datatype=DataType.REGISTERS)])
-        self._server = ModbusServerThread(device, self.url)
+        self._server = ModbusServerThread(device, url)
         return self._server.start()
 
     # --- scanning -----------------------------------------------------------------------------
@@ -187,6 +235,9 @@ class SoftPlc:
         for t in self._threads:
             if t is not threading.current_thread():
                 t.join(timeout=5.0)
+        if self._gate is not None:
+            self._gate.stop()
+        self._gate = None
         if self._server is not None:
             self._server.stop()
         self._server = None

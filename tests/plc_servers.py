@@ -156,3 +156,40 @@ class CuttingRelay:
 
     def close(self) -> None:
         self.listener.close()
+
+
+class RawS7:
+    """A bare ISO-on-TCP S7 client for the requests python-snap7's client does not send as one
+    PDU (a write var job with several items): connect, set up, then `job(pdu)` → the reply PDU."""
+
+    def __init__(self, port: int, host: str = "127.0.0.1"):
+        self.sock = socket.create_connection((host, port), timeout=5.0)
+        self.sequence = 0
+        cr = bytes([0x11, 0xE0, 0, 0, 0, 1, 0, 0xC0, 1, 0x0A, 0xC1, 2, 1, 0, 0xC2, 2, 1, 1])
+        self.sock.sendall(struct.pack(">BBH", 3, 0, 4 + len(cr)) + cr)
+        CuttingRelay._frame(self.sock)  # the connection confirm
+        self.job(bytes([0xF0, 0, 0, 1, 0, 1, 0x01, 0xE0]), b"")  # setup communication, PDU 480
+
+    def job(self, params: bytes, data: bytes) -> bytes:
+        self.sequence += 1
+        pdu = struct.pack(">BBHHHH", 0x32, 1, 0, self.sequence, len(params), len(data)) + params + data
+        self.sock.sendall(struct.pack(">BBH", 3, 0, 7 + len(pdu)) + b"\x02\xf0\x80" + pdu)
+        return CuttingRelay._frame(self.sock)[7:]
+
+    def write(self, db: int, items: list[tuple[int, bytes]]) -> list[int]:
+        """One write var job of byte items (offset, data); the item return codes of the ack."""
+        params = bytes([0x05, len(items)])
+        data = b""
+        for k, (offset, value) in enumerate(items):
+            params += bytes([0x12, 0x0A, 0x10, 0x02]) + struct.pack(">HHB", len(value), db, 0x84) \
+                + (offset * 8).to_bytes(3, "big")
+            data += bytes([0, 0x04]) + struct.pack(">H", 8 * len(value)) + value
+            if len(value) % 2 and k < len(items) - 1:
+                data += b"\0"
+        reply = self.job(params, data)
+        if reply[10:12] != b"\0\0":
+            raise OSError(f"S7 error {reply[10:12].hex()}")
+        return list(reply[14:14 + len(items)])
+
+    def close(self) -> None:
+        self.sock.close()

@@ -221,3 +221,103 @@ def test_modbus_rtu_emulator_over_a_pty_link():
     with PtyLink() as link:
         with emulator(f"modbus+rtu://{link.a}?baud=115200&unit=9"):
             _download_and_wait(f"modbus+rtu://{link.b}?baud=115200&unit=9")
+
+
+# --- hardening: every way to write the data block, idle clients, the client limit -----------------
+@contextmanager
+def soft_plc(listen: str, *sets: str):
+    """The soft PLC of `plc emulate` in this process (its real servers on 127.0.0.1), not scanning."""
+    from foundation.config import load_config as load
+    from host.transport import parse_url
+    from plc_logic.soft_plc import SoftPlc
+
+    cfg = load(None, list(sets)) if sets else CFG
+    notes: list[str] = []
+    plc = SoftPlc(LAYOUT, cfg, parse_url(listen), note=notes.append)
+    url = plc.start()
+    try:
+        yield plc, url, notes
+    finally:
+        plc.stop()
+
+
+def test_an_s7_write_of_several_items_is_answered_item_by_item():
+    from plc_servers import RawS7
+
+    hb = LAYOUT.field("host_heartbeat").offset
+    with soft_plc("s7://127.0.0.1:0?db=100") as (plc, url, notes):
+        raw = RawS7(url.port)
+        codes = raw.write(100, [(hb, b"\0\0\0\x07"), (0, b"XXXX"), (LAYOUT.ring.offset, b"\1\2\3")])
+        raw.close()
+        assert codes == [0xFF, 0x03, 0xFF]  # success, access denied, success
+        assert plc.codec.get(plc.image, "host_heartbeat") == 7 and plc.image[LAYOUT.ring.offset:][:3] == b"\1\2\3"
+        assert plc.codec.identity_problems(plc.image) == []
+        assert plc.refused == 1 and "item 2 of 3 of an S7 write of DB100.DBB0 (4 bytes)" in notes[0]
+
+
+def test_an_s7_block_download_is_refused_and_noted():
+    with soft_plc("s7://127.0.0.1:0?db=100") as (plc, url, notes):
+        before = bytes(plc.image)
+        c = snap7.Client()
+        c.connect("127.0.0.1", 0, 1, url.port)
+        try:
+            c.download(bytearray(b"\xee" * 64), 100)
+            raised = False
+        except Exception:  # python-snap7 raises its own error class for a refused job
+            raised = True
+        c.disconnect()
+        assert raised and bytes(plc.image) == before
+        assert plc.refused >= 1 and any("block download" in n for n in notes)
+
+
+def test_every_modbus_write_function_passes_the_guard_or_is_refused():
+    from pymodbus.client import ModbusTcpClient
+
+    wi = LAYOUT.field("write_index").offset // 2
+    with soft_plc("modbus+tcp://127.0.0.1:0?unit=1") as (plc, url, notes):
+        c = ModbusTcpClient("127.0.0.1", port=url.port, timeout=2, retries=0)
+        assert c.connect()
+        calls = {
+            5: lambda a: c.write_coil(a, True, device_id=1),
+            6: lambda a: c.write_register(a, 7, device_id=1),
+            15: lambda a: c.write_coils(a, [True] * 3, device_id=1),
+            16: lambda a: c.write_registers(a, [1, 2], device_id=1),
+            22: lambda a: c.mask_write_register(address=a, and_mask=0, or_mask=0x00FF, device_id=1),
+            23: lambda a: c.readwrite_registers(read_address=a, read_count=2, write_address=a, values=[5, 6],
+                                                device_id=1),
+        }
+        for fc, call in calls.items():
+            assert call(0).isError(), fc  # register 0 holds `magic`: PLC-owned
+            host = call(wi)
+            assert host.isError() == (fc in (5, 15)), fc  # coils never; registers on host bytes
+        c.close()
+        assert plc.codec.identity_problems(plc.image) == []
+        assert plc.refused == 8 and sum("coil" in n for n in notes) == 4
+        assert plc.codec.get(plc.image, "write_index") == (5 << 16) | 6  # the FC 23 write, the last
+
+
+def test_idle_clients_are_closed_and_the_client_limit_is_noted():
+    import socket
+
+    from plc_logic.soft_plc import MAX_CLIENTS
+
+    with soft_plc("s7://127.0.0.1:0?db=100", "plc.client_idle_s=0.3") as (plc, url, notes):
+        idle = socket.create_connection(("127.0.0.1", url.port))
+        idle.settimeout(3.0)
+        t0 = time.monotonic()
+        assert idle.recv(1) == b""  # closed by the soft PLC
+        assert 0.25 <= time.monotonic() - t0 < 3.0 and any("idle for 0.3 s" in n for n in notes)
+        idle.close()
+    with soft_plc("modbus+tcp://127.0.0.1:0?unit=1") as (plc, url, notes):
+        held = [socket.create_connection(("127.0.0.1", url.port)) for _ in range(MAX_CLIENTS)]
+        extra = socket.create_connection(("127.0.0.1", url.port))
+        extra.settimeout(3.0)
+        assert extra.recv(1) == b""
+        assert any(f"client limit of {MAX_CLIENTS}" in n for n in notes)
+        for s in held + [extra]:
+            s.close()
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:  # the slots come back once the clients have gone
+            with open_transport(str(url)) as t:
+                if t.read(0, 4) == b"FSOR":
+                    break
