@@ -359,16 +359,14 @@ class DownloadCore:
                                 + " (is the PLC program loaded and running, built from `flexsort plc export` "
                                   "with the same belt.lanes and [plc] capacities?)")
         h = {f.name: c.get(buf, f.name) for f in lay.header if f.value is None}
-        self.status = h
+        before, self.status = self.status, h
         self._header_at = now
         wi, ri, fi = h["write_index"], h["read_index"], h["fire_index"]
         epoch = h.get("boot_epoch")
         sync, self._sync = self._sync, False
         self._poll = False
         first = self.write_index is None
-        # the FB never moves read_index or fire_index back: either going back is a fresh block
-        restarted = (self._has_epoch and self.epoch is not None and epoch != self.epoch) \
-            or (not first and ((fi - self.fire_seen) & M32 >= HALF or (ri - self.read_index) & M32 >= HALF))
+        restarted = not first and self._restart_seen(h, before, epoch)
         self.epoch = epoch
         self.encoder = h["encoder"]
         if first:
@@ -406,6 +404,19 @@ class DownloadCore:
             self.heartbeat = h["host_heartbeat"]
         self._renumber()
         self._schedule_fire_reads(fi)
+
+    def _restart_seen(self, h: dict[str, int], before: dict[str, int], epoch: int | None) -> bool:
+        """Whether the PLC restarted since the last header read: its boot_epoch changed, or a
+        counter the FB only ever moves forward went back (a fresh block), or the host-owned
+        fields are a fresh block's zeros, which no write of ours leaves (a publish bumps the
+        heartbeat)."""
+        if self._has_epoch and self.epoch is not None and epoch != self.epoch:
+            return True
+        back = [(h["fire_index"], self.fire_seen), (h["read_index"], self.read_index)]
+        back += [(h[k], before[k]) for k in ("plc_heartbeat", "stale_writes") if k in h and k in before]
+        if any((now - then) & M32 >= HALF for now, then in back):
+            return True
+        return h["write_index"] == 0 and h["host_heartbeat"] == 0 and self.write_index != 0
 
     def _schedule_fire_reads(self, fi: int) -> None:
         cap = self.layout.fire_log_capacity
