@@ -5,7 +5,7 @@ HIL drives, and load it with fmpy's `FMU2Slave`.
 
 Cache: `$FLEXSORT_CACHE_DIR`, else `$XDG_CACHE_HOME/flexsort`, else `~/.cache/flexsort`; under it
 `fmu/<model>-<hash of the FMU's files>/`, so an edited source builds anew. A bad path, a file that is
-no FMU, or a missing variable is a `ConfigError` naming plant.fmu_path; a failed build a `UsageError`.
+no FMU, or a missing variable is a `ConfigError` naming plant.fmu_path; a failed build or instantiation a `Failure` (exit 1; no cmake: a `UsageError`).
 """
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
 from fmpy.logging import addLoggerProxy
 from fmpy.model_description import ModelDescription
 
-from foundation.errors import UsageError
+from foundation.errors import Failure, UsageError
 from foundation.errors import ConfigError
 from foundation.config import Config
 
@@ -102,7 +102,7 @@ class PlantFmu:
             if c is None:
                 if self.components:
                     break  # as many as it gives
-                raise UsageError(self.failed("fmi2Instantiate failed"))
+                raise Failure(self.failed("fmi2Instantiate failed"))
             self.components.append(c)
         return self.components
 
@@ -237,7 +237,7 @@ def _build(unzipdir: Path, name: str) -> None:
     if done.returncode != 0:
         keep = cache_root() / "fmu" / "last-failed-build.log"
         shutil.copyfile(log, keep)
-        raise UsageError(f"{what} failed: {_first_error(done.stderr + chr(10) + done.stdout)} (log: {keep})")
+        raise Failure(f"{what} failed: {_first_error(done.stderr + chr(10) + done.stdout)} (log: {keep})")
 
 
 def _first_error(text: str) -> str:

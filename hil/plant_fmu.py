@@ -19,7 +19,7 @@ from fmpy.fmi1 import FMICallException
 from hil.fmu_load import INPUTS, OUTPUTS, PARAMETERS, load
 from hil.plant import Array, Flight, drag_factor, jet_force, jets, landed_x
 from hil.valves import Blows
-from foundation.errors import UsageError
+from foundation.errors import Failure
 from foundation.config import Config
 from host.model import G
 
@@ -133,6 +133,6 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
             tau[live] = t_new
             piece[live[down | stuck]] = -1
     except FMICallException as e:
-        raise UsageError(fmu.failed(e)) from None
+        raise Failure(fmu.failed(e)) from None
     paths = {i: tuple(np.array(v) for v in tr) for i, tr in traced.items()}
     return Flight(landing, np.hypot(dvx, dvz), jet_x, jt.counts, paths)

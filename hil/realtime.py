@@ -19,7 +19,7 @@ from hil.belt import US
 from hil.harness import Run, advance, deliver, finish, prepare
 from hil.host import Host
 from hil.valves import ValveBank
-from foundation.errors import UsageError
+from foundation.errors import Failure, UsageError
 from foundation.config import Config
 from host.download import DownloadError, Downloader
 from host.transport import open_transport
@@ -109,8 +109,8 @@ def run_realtime(cfg: Config, scenario: str = "", listen: str | None = None, pro
         advance(env, s.end_us, progress)
         for rec, _ in dl.poll():
             host.polled[rec.seq] = rec
-    except (TransportError, DownloadError, OSError) as e:
-        raise UsageError(f"hil --realtime: {e}") from None
+    except (TransportError, DownloadError, OSError) as e:  # a runtime failure, not the user's (exit 1)
+        raise Failure(f"hil --realtime: {e}") from None
     finally:
         plc.stop()
         if transport is not None:

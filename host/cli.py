@@ -8,7 +8,7 @@ import sys
 from importlib.metadata import entry_points
 from typing import Sequence
 
-from foundation.errors import ConfigError, UsageError
+from foundation.errors import ConfigError, Failure, UsageError
 
 # Subcommand modules, in --help order; each has register(subparsers).
 COMMAND_MODULES = [
@@ -45,6 +45,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as e:
         print(f"flexsort: {e}", file=sys.stderr)
         return 2
+    except Failure as e:
+        print(f"flexsort: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:

@@ -10,7 +10,6 @@ import re
 import signal
 import socket
 import subprocess
-import threading
 import time
 from contextlib import contextmanager
 from typing import Any, Iterator
@@ -20,7 +19,7 @@ import pytest
 from fault_proxy import FaultProxy, modbus_write_at, s7_write_at
 from flexsort_cli import COMMAND, ROOT
 from host.transport import open_transport
-from test_plc_emulate import CFG, LAYOUT, RATE
+from test_plc_emulate import LAYOUT, RATE
 
 WI = LAYOUT.field("write_index").offset
 PROTOCOLS = {"s7": "s7://127.0.0.1:{port}?db=100", "modbus": "modbus+tcp://127.0.0.1:{port}?unit=1"}

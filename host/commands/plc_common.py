@@ -11,7 +11,7 @@ import sys
 from typing import Callable
 
 from foundation.config import Config
-from foundation.errors import UsageError
+from foundation.errors import Failure, UsageError
 from host.commands.args import add_config_args
 from host.download import Downloader, DownloadError
 from host.fates import Fates
@@ -47,7 +47,7 @@ def plc_url(text: str, cfg: Config, option: str = "--plc") -> PlcUrl:
         raise UsageError(f"{option}: {e}") from None
 
 
-class CommandFailed(Exception):
+class CommandFailed(Failure):
     """A runtime failure of a command that is not the PLC's (e.g. a port to listen on): exit 1."""
 
 
