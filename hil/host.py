@@ -95,6 +95,8 @@ class Host:
             full_timeout=round(cfg.plc.ring_full_timeout_s * US), full_poll=self.poll_us,
             late_tolerance_pulses=FBParams.from_config(cfg).late_tolerance_pulses, name="PLC", unit="µs"))
         self.requests = 0
+        self.fire_log_poll_us: int | None = None  # set: read the fire log back this often (faults need it)
+        self._next_poll = 0
         self._kick = env.event()  # new plans for the connection
         self._progress = env.event()  # plans published or lost
         env.process(self.run())
@@ -127,15 +129,22 @@ class Host:
 
     # -- processes ----------------------------------------------------------------------------
     def beat(self):
-        """The connection: whatever the download core asks for, one request at a time."""
+        """The connection: whatever the download core asks for, one request at a time. A fault
+        driver uses the same core: `core.lost()` when the link drops, `core.connected(now)` when
+        it is back, a fresh `DownloadCore` for a new host session."""
         env, core = self.env, self.core
         core.connected(env.now)
         while True:
             yield from self._stalled()
+            if self.fire_log_poll_us is not None and env.now >= self._next_poll:
+                core.request_poll()
+                self._next_poll = env.now + self.fire_log_poll_us
             req = core.next_request(env.now)
             self._events(core.take_events())
             if req is None:
                 wake = core.wake_at(env.now)
+                if self.fire_log_poll_us is not None:
+                    wake = self._next_poll if wake is None else min(wake, self._next_poll)
                 if not self._kick.triggered:
                     yield self._kick if wake is None else env.timeout(max(1, wake - env.now)) | self._kick
                 self._kick = env.event()
