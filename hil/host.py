@@ -11,7 +11,7 @@ the plans still queued (the line goes on).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Generator
 
 import numpy as np
 import simpy
@@ -84,7 +84,8 @@ class Host:
         self.seq_piece: dict[int, int] = {}
         self.frames = simpy.Store(env)
         self.conn = simpy.Resource(env, capacity=1)
-        lay = layout if layout is not None else plc.layout
+        lay = layout if layout is not None else plc.layout if plc is not None else None
+        assert lay is not None, "a layout, or the PLC's"
         self.max_request = max(lay.ring.stride, cfg.network.max_request_bytes // lay.ring.stride * lay.ring.stride)
         self.compute_us = round(cfg.host.compute_s * US)
         self.heartbeat_us = max(1, round(cfg.plc.heartbeat_s * US))
@@ -103,24 +104,25 @@ class Host:
         env.process(self.beat())
 
     # -- the link -----------------------------------------------------------------------------
-    def _perform(self, req: Request):
+    def _perform(self, req: Request) -> Generator[simpy.Event, None, bytes | None]:
         """One request over the link: it reaches the PLC, the answer comes back."""
-        env = self.env
-        now = env.now
-        arrive = self.link.one_way(now, "up")
+        env, link, plc = self.env, self.link, self.plc
+        assert link is not None and plc is not None, "the emulated link and PLC (real time brings its own)"
+        now = int(env.now)
+        arrive = link.one_way(now, "up")
         answer = None
         if isinstance(req, Read):
             yield env.timeout(arrive - now)
-            answer = self.plc.read_bytes(req.offset, req.size)
-            back = self.link.one_way(env.now, "down")
+            answer = plc.read_bytes(req.offset, req.size)
+            back = link.one_way(int(env.now), "down")
         else:
-            self.plc.deliver(arrive, req.offset, req.data)
-            back = self.link.one_way(arrive, "down")
+            plc.deliver(arrive, req.offset, req.data)
+            back = link.one_way(arrive, "down")
         self.requests += 1
         yield env.timeout(back - env.now)
         return answer
 
-    def _stalled(self):
+    def _stalled(self) -> Generator[simpy.Event, None, None]:
         """The host hangs (scenario `host.stall_*`): nothing is sent meanwhile."""
         if self.stall is not None:
             start, length = self.stall
@@ -128,7 +130,7 @@ class Host:
                 yield self.env.timeout(start + length - self.env.now)
 
     # -- processes ----------------------------------------------------------------------------
-    def beat(self):
+    def beat(self) -> Generator[simpy.Event, Any, None]:
         """The connection: whatever the download core asks for, one request at a time. A fault
         driver uses the same core: `core.lost()` when the link drops, `core.connected(now)` when
         it is back, a fresh `DownloadCore` for a new host session."""
@@ -138,7 +140,7 @@ class Host:
             yield from self._stalled()
             if self.fire_log_poll_us is not None and env.now >= self._next_poll:
                 core.request_poll()
-                self._next_poll = env.now + self.fire_log_poll_us
+                self._next_poll = int(env.now) + self.fire_log_poll_us
             req = core.next_request(env.now)
             self._events(core.take_events())
             if req is None:
@@ -173,7 +175,7 @@ class Host:
         if moved and not self._progress.triggered:
             self._progress.succeed()
 
-    def run(self):
+    def run(self) -> Generator[simpy.Event, Any, None]:
         det, depth = self.det, self.depth
         while True:
             kind, item = yield self.frames.get()
@@ -218,7 +220,7 @@ class Host:
         return PlanEntry(seq, int(log.lane[i]), int(log.fire_pulse[i]), int(log.port_mask[i]),
                          max(1, round(float(log.blow_s[i]) * US)))
 
-    def download(self, pieces: list[int]):
+    def download(self, pieces: list[int]) -> Generator[simpy.Event, Any, None]:
         """Plans for `pieces` to the download core; returns once each is published or dropped."""
         for i in pieces:
             e = self._entry(i, 0)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import heapq
 from collections import deque
-from typing import Callable
+from typing import Any, Callable, Generator
 
 import simpy
 
@@ -42,7 +42,7 @@ class SoftPlc:
         self._kick = env.event()
         self._due: list[tuple[int, int]] = []  # (unwrapped fire pulse, seq) of published entries
         self._done: set[int] = set()
-        self._due_scan = (None, -1)  # (pulse, its scan) of the earliest due entry
+        self._due_scan: tuple[int | None, int] = (None, -1)  # (pulse, its scan) of the earliest due entry
         self._fire_index = 0
         self.records: dict[int, tuple[FireRecord, int]] = {}  # seq -> (record, scan µs it was logged)
         self.on_record: Callable[[FireRecord, int], None] | None = None
@@ -60,7 +60,7 @@ class SoftPlc:
     # -- scheduling ---------------------------------------------------------------------------
     def next_scan(self) -> int | None:
         """The next scan instant at which a scan can change anything (None: none scheduled)."""
-        after = max(self.last_scan + 1, self.env.now)
+        after = max(self.last_scan + 1, int(self.env.now))
         grid = self.grid
         if self.every_scan:
             return grid.at_or_after(after)
@@ -85,7 +85,7 @@ class SoftPlc:
             best = t if best is None else min(best, t)
         return best
 
-    def run(self):
+    def run(self) -> Generator[simpy.Event, Any, None]:
         env = self.env
         first = self.grid.at_or_after(0)  # the first scan after power-on
         if first > env.now:

@@ -189,6 +189,12 @@ class DownloadCore:
         """Read the header and every new fire-log record at the next chance."""
         self._poll = True
 
+    def _wi(self) -> int:
+        """write_index, once known (every caller runs after the first sync)."""
+        if self.write_index is None:
+            raise DownloadError(f"{self.limits.name}: not connected")
+        return self.write_index
+
     def set_request_sizes(self, max_write: int, max_read: int) -> None:
         """The request sizes the connection negotiated (S7: by the PDU)."""
         self.limits = replace(self.limits, max_write=max_write, max_read=max_read)
@@ -238,7 +244,7 @@ class DownloadCore:
                 self.inflight[plan.entry.seq] = plan
                 self._events.append(Published(plan, now))
             if self._batch:
-                self.write_index = (self.write_index + len(self._batch)) & M32
+                self.write_index = (self._wi() + len(self._batch)) & M32
             self._batch, self._batch_written = [], 0
         elif req.what == "entries":
             self._batch_written += len(req.data) // self._stride
@@ -326,7 +332,7 @@ class DownloadCore:
         return Write(self.layout.ring.offset + slot * self._stride, data, "entries")
 
     def _publish_request(self) -> Write:
-        wi = (self.write_index + len(self._batch)) & M32
+        wi = (self._wi() + len(self._batch)) & M32
         self.heartbeat = (self.heartbeat + 1) & M32
         return Write(self._wi_off, self.codec.host_block.pack(wi, self.heartbeat), "publish")
 
@@ -382,7 +388,7 @@ class DownloadCore:
             return
         self.read_index = ri
         if wi != self.write_index:
-            ahead = (wi - self.write_index) & M32
+            ahead = (wi - self._wi()) & M32
             if sync and 0 < ahead <= len(self.queue):  # our publish reached the PLC before the link dropped
                 for _ in range(ahead):
                     plan = self.queue.popleft()
@@ -528,7 +534,7 @@ class DownloadCore:
 
     def _renumber(self) -> None:
         """Queued plans take the seqs after write_index (the batch in flight comes first)."""
-        base = (self.write_index + len(self._batch)) & M32
+        base = (self._wi() + len(self._batch)) & M32
         for k, plan in enumerate(self.queue):
             seq = (base + k) & M32
             if plan.entry.seq != seq:

@@ -24,7 +24,7 @@ import socket
 import struct
 import threading
 import time
-from typing import Callable
+from typing import Any, Callable
 
 from foundation.config import Config
 from plc_logic import s7_pdu
@@ -57,7 +57,7 @@ class SoftPlc:
         self._plc_ranges = layout.owned_ranges(PLC)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._server = None
+        self._server: Any = None  # python-snap7's Server or a ModbusServerThread: both stop()
         self._gate: Gate | None = None
         self.scans = self.overruns = self.refused = 0
         self.t0 = time.monotonic()
@@ -88,10 +88,10 @@ class SoftPlc:
         except OSError as e:
             raise OSError(f"port {u.port}: {e.strerror or e}") from None
         inner = PlcUrl(u.scheme, "127.0.0.1", 0, u.params)
-        if u.scheme == "s7":
-            inner_url, frame, answer = self._start_s7(inner), tpkt_frame, self._s7_answer
-        else:
-            inner_url, frame, answer = self._start_modbus(inner), mbap_frame, lambda request: None
+        answer: Callable[[bytes], bytes | None] = self._s7_answer if u.scheme == "s7" else _server_answers
+        inner_url = self._start_s7(inner) if u.scheme == "s7" else self._start_modbus(inner)
+        assert inner_url.port is not None
+        frame = tpkt_frame if u.scheme == "s7" else mbap_frame
         self._gate = Gate(gate_socket, ("127.0.0.1", inner_url.port), frame, answer,
                           idle_s=self.cfg.plc.client_idle_s, max_clients=MAX_CLIENTS, note=self.note)
         self.url = PlcUrl(u.scheme, u.host, self._gate.port, u.params)
@@ -107,6 +107,7 @@ class SoftPlc:
         self.lock = server.area_locks[next(k for k in server.area_locks if k[1] == self.db)]
         server.start_to(url.host, 0)
         self._server = server
+        assert server.server_socket is not None
         return PlcUrl(url.scheme, url.host, server.server_socket.getsockname()[1], url.params)
 
     def _s7_answer(self, frame: bytes) -> bytes | None:
@@ -158,7 +159,8 @@ class SoftPlc:
             raise OSError(f"base {base} + {nregs} registers is beyond register 65535")
         image = self.image
 
-        async def action(fc, start, address, count, registers, values):  # noqa: ANN001
+        async def action(fc: int, start: int, address: int, count: int, registers: list[int],
+                         values: list[int] | list[bool] | None) -> ExcCodes | None:
             off = (address - base) * 2
             if values is None:
                 with self.lock:
@@ -192,8 +194,9 @@ class SoftPlc:
                 n = (self.fb.fire_index - before) & 0xFFFFFFFF
                 records = [self.codec.fire_record(self.image, before + k) for k in range(n)]
         self.scans += 1
-        for rec in records:
-            self.on_record(t, rec)
+        if self.on_record is not None:
+            for rec in records:
+                self.on_record(t, rec)
         if self.on_valves is not None:
             for ev in events:
                 self.on_valves(t, ev)
@@ -246,15 +249,20 @@ class SoftPlc:
         self.start()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def _server_answers(request: bytes) -> None:
+    """The gate's answer for Modbus TCP: none of its own, the server answers every request."""
+    return None
 
 
 class ModbusServerThread:
     """pymodbus's server (TCP or RTU, by the URL) for one SimDevice, in a thread with its own
     event loop. `start()` returns the URL it listens on (the real port when 0 was asked)."""
 
-    def __init__(self, device, url: PlcUrl):  # noqa: ANN001
+    def __init__(self, device: Any, url: PlcUrl) -> None:
         self.device, self.url = device, url
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -286,8 +294,9 @@ class ModbusServerThread:
         from pymodbus.server import ModbusSerialServer, ModbusTcpServer
 
         u = self.url
+        server: Any
         if u.scheme == "modbus+tcp":
-            server = ModbusTcpServer(self.device, address=(u.host, u.port))
+            server = ModbusTcpServer(self.device, address=(u.host, u.port or 0))
         else:
             server = ModbusSerialServer(self.device, port=u.host, baudrate=int(u.get("baud")),
                                         parity=str(u.get("parity")), stopbits=int(u.get("stopbits")),

@@ -16,7 +16,7 @@ from host.transport import TransportError, UrlError, open_transport, parse_url
 from plc_logic.codec import Codec
 from plc_logic.layout import HOST, PLC, S7_TYPES, Layout
 from plc_logic.pty_link import PtyLink
-from plc_servers import PATTERN, CuttingRelay, modbus_db, plc_image, s7_db
+from plc_servers import CuttingRelay, modbus_db, plc_image, s7_db
 
 CFG = load_config().with_values({"plc.ring_capacity": 40, "plc.ring_full_timeout_s": 0.3,
                                  "plc.reconnect_timeout_s": 3.0})
@@ -150,7 +150,7 @@ def test_modbus_tcp_download_with_a_base_register():
 def test_modbus_rtu_over_a_pty_link():
     sent = plans(12)
     with PtyLink() as link:
-        with modbus_db(LAYOUT, f"modbus+rtu://{link.a}?baud=115200&unit=2") as db:
+        with modbus_db(LAYOUT, f"modbus+rtu://{link.a}?baud=115200&unit=2"):
             with open_transport(f"modbus+rtu://{link.b}?baud=115200&unit=2", timeout_s=2.0) as t:
                 dl = Downloader(t, LAYOUT, CFG)
                 dl.connect()

@@ -83,7 +83,7 @@ def run(args: argparse.Namespace, session: Session) -> int:
             if args.wait:
                 for rec, ident in dl.poll():
                     print_record(rec, ident)
-        say(f"published {published} plans" + (f" (seq {first}..{(dl.write_index - 1) & 0xFFFFFFFF})"
+        say(f"published {published} plans" + (f" (seq {first}..{((dl.write_index or 0) - 1) & 0xFFFFFFFF})"
                                               if published else "") + f" to {url}; {parser.summary()}")
         if args.wait:
             dl.wait_logged(args.wait_timeout, print_record)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from typing import Any
 
 from foundation.errors import UsageError
 from host.commands.args import config_from_args
@@ -44,7 +45,7 @@ def run(args: argparse.Namespace, session: Session) -> int:
                    for k in range(h["fire_index"] - n, h["fire_index"])]
     h0 = codec.header(first)
     rate = wrap_i32(h["encoder"] - h0["encoder"]) / (t1 - t0)
-    doc = {
+    doc: dict[str, Any] = {
         "url": str(url),
         "identity": codec.identity_problems(second) or "ok",
         "status": [name for name, (bit, _) in STATUS.items() if h["status"] & bit],
@@ -66,8 +67,9 @@ def run(args: argparse.Namespace, session: Session) -> int:
           f"(belt.speed_mps x encoder.pulses_per_m = {doc['expected_pulses_per_s']})")
     print(f"ring: write_index {h['write_index']}, read_index {h['read_index']}, "
           f"{doc['ring_used']}/{layout.ring_capacity} used; pending {h['pending']}, blowing {h['active']}")
-    print("counters: " + ", ".join(f"{k} {h[k]}" for k in ("executed", "late", "overflow", "clamped",
-                                                            "rejected", "watchdog_trips", "fire_index")))
+    print("counters: " + ", ".join(f"{k} {h[k]}" for k in ("executed", "late", "overflow", "clamped", "rejected",
+                                                            "watchdog_trips", "stale_writes", "fire_index",
+                                                            "boot_epoch") if k in h))
     print(f"parameters: max {h['max_duration_us']} us, late tolerance {h['late_tolerance_pulses']} pulses, "
           f"watchdog {h['watchdog_us']} us; valves " + " ".join(f"{v:#010x}" for v in doc["valves"]))
     for r in records:

@@ -126,15 +126,17 @@ def run(args: argparse.Namespace, session: Session) -> int:
     try:
         with stop_on_signals(feed.close):
             dl.connect()
-            if cams is not None:
+            if cams is not None and fuser is not None:
                 say(f"connected to {url}")
-                host.on_encoder = lambda enc: host.download_records(fuser.tick(enc))
+                fz = fuser
+                host.on_encoder = lambda enc: host.download_records(fz.tick(enc))
                 for records in cams.fused(host.service, period, args.sync_wait):
                     host.download_records(records)
                     host.service()
                 host.on_encoder = None
                 host.download_records(fuser.flush())
             else:
+                assert isinstance(feed, LineFeed)
                 if listen:
                     try:
                         bound = feed.listen(*listen)

@@ -28,7 +28,7 @@ class ModbusTransport(Transport):
         self.close()
         u = self.url
         if u.scheme == "modbus+tcp":
-            client = ModbusTcpClient(u.host, port=u.port, timeout=self.timeout_s, retries=0,
+            client: ModbusTcpClient | ModbusSerialClient = ModbusTcpClient(u.host, port=u.port or 502, timeout=self.timeout_s, retries=0,
                                      reconnect_delay=0, reconnect_delay_max=0)
         else:
             client = ModbusSerialClient(u.host, baudrate=int(u.get("baud")), parity=str(u.get("parity")),
@@ -52,7 +52,7 @@ class ModbusTransport(Transport):
                 pass
             self.client = None
 
-    def _live(self):
+    def _live(self) -> ModbusTcpClient | ModbusSerialClient:
         if self.client is None:
             raise TransportError(f"{self.url}: not connected")
         return self.client

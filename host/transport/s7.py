@@ -19,7 +19,7 @@ class S7Transport(Transport):
         self.close()
         client = snap7.Client()
         try:
-            client.connect(self.url.host, int(self.url.get("rack")), int(self.url.get("slot")), self.url.port)
+            client.connect(self.url.host, int(self.url.get("rack")), int(self.url.get("slot")), self.url.port or 102)
         except (S7Error, OSError) as e:
             raise self.error("cannot connect", e) from None
         conn = client.connection
