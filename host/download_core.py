@@ -189,6 +189,12 @@ class DownloadCore:
         """Read the header and every new fire-log record at the next chance."""
         self._poll = True
 
+    def _wi(self) -> int:
+        """write_index, once known (every caller runs after the first sync)."""
+        if self.write_index is None:
+            raise DownloadError(f"{self.limits.name}: not connected")
+        return self.write_index
+
     def set_request_sizes(self, max_write: int, max_read: int) -> None:
         """The request sizes the connection negotiated (S7: by the PDU)."""
         self.limits = replace(self.limits, max_write=max_write, max_read=max_read)
@@ -238,7 +244,7 @@ class DownloadCore:
                 self.inflight[plan.entry.seq] = plan
                 self._events.append(Published(plan, now))
             if self._batch:
-                self.write_index = (self.write_index + len(self._batch)) & M32
+                self.write_index = (self._wi() + len(self._batch)) & M32
             self._batch, self._batch_written = [], 0
         elif req.what == "entries":
             self._batch_written += len(req.data) // self._stride
@@ -326,7 +332,7 @@ class DownloadCore:
         return Write(self.layout.ring.offset + slot * self._stride, data, "entries")
 
     def _publish_request(self) -> Write:
-        wi = (self.write_index + len(self._batch)) & M32
+        wi = (self._wi() + len(self._batch)) & M32
         self.heartbeat = (self.heartbeat + 1) & M32
         return Write(self._wi_off, self.codec.host_block.pack(wi, self.heartbeat), "publish")
 
@@ -359,16 +365,14 @@ class DownloadCore:
                                 + " (is the PLC program loaded and running, built from `flexsort plc export` "
                                   "with the same belt.lanes and [plc] capacities?)")
         h = {f.name: c.get(buf, f.name) for f in lay.header if f.value is None}
-        self.status = h
+        before, self.status = self.status, h
         self._header_at = now
         wi, ri, fi = h["write_index"], h["read_index"], h["fire_index"]
         epoch = h.get("boot_epoch")
         sync, self._sync = self._sync, False
         self._poll = False
         first = self.write_index is None
-        # the FB never moves read_index or fire_index back: either going back is a fresh block
-        restarted = (self._has_epoch and self.epoch is not None and epoch != self.epoch) \
-            or (not first and ((fi - self.fire_seen) & M32 >= HALF or (ri - self.read_index) & M32 >= HALF))
+        restarted = not first and self._restart_seen(h, before, epoch)
         self.epoch = epoch
         self.encoder = h["encoder"]
         if first:
@@ -384,7 +388,7 @@ class DownloadCore:
             return
         self.read_index = ri
         if wi != self.write_index:
-            ahead = (wi - self.write_index) & M32
+            ahead = (wi - self._wi()) & M32
             if sync and 0 < ahead <= len(self.queue):  # our publish reached the PLC before the link dropped
                 for _ in range(ahead):
                     plan = self.queue.popleft()
@@ -406,6 +410,19 @@ class DownloadCore:
             self.heartbeat = h["host_heartbeat"]
         self._renumber()
         self._schedule_fire_reads(fi)
+
+    def _restart_seen(self, h: dict[str, int], before: dict[str, int], epoch: int | None) -> bool:
+        """Whether the PLC restarted since the last header read: its boot_epoch changed, or a
+        counter the FB only ever moves forward went back (a fresh block), or the host-owned
+        fields are a fresh block's zeros, which no write of ours leaves (a publish bumps the
+        heartbeat)."""
+        if self._has_epoch and self.epoch is not None and epoch != self.epoch:
+            return True
+        back = [(h["fire_index"], self.fire_seen), (h["read_index"], self.read_index)]
+        back += [(h[k], before[k]) for k in ("plc_heartbeat", "stale_writes") if k in h and k in before]
+        if any((now - then) & M32 >= HALF for now, then in back):
+            return True
+        return h["write_index"] == 0 and h["host_heartbeat"] == 0 and self.write_index != 0
 
     def _schedule_fire_reads(self, fi: int) -> None:
         cap = self.layout.fire_log_capacity
@@ -517,7 +534,7 @@ class DownloadCore:
 
     def _renumber(self) -> None:
         """Queued plans take the seqs after write_index (the batch in flight comes first)."""
-        base = (self.write_index + len(self._batch)) & M32
+        base = (self._wi() + len(self._batch)) & M32
         for k, plan in enumerate(self.queue):
             seq = (base + k) & M32
             if plan.entry.seq != seq:
