@@ -118,7 +118,7 @@ class Host:
         now = int(env.now)
         arrive = link.one_way(now, "up")
         answer = None
-        if not self.link.up(arrive):  # a fault cut the link or the PLC is off: no answer comes
+        if not link.up(arrive):  # a fault cut the link or the PLC is off: no answer comes
             yield env.timeout(self.timeout_us)
             raise LinkLost
         if isinstance(req, Read):
@@ -129,7 +129,7 @@ class Host:
             plc.deliver(arrive, req.offset, req.data)
             back = link.one_way(arrive, "down")
         self.requests += 1
-        if not self.link.up(back):  # it got there, its answer did not
+        if not link.up(back):  # it got there, its answer did not
             yield env.timeout(max(0, now + self.timeout_us - env.now))
             raise LinkLost
         yield env.timeout(back - env.now)

@@ -234,12 +234,13 @@ class Feed:
                 return s, None
         if not heads:
             return None, None
-        s = min(heads, key=lambda h: h.head_key)
+        s = min(heads, key=_head_key)
+        top = _head_key(s)
         if stopping:
             return s, None
         blockers = [b for b in self.sources
                     if b is not s and b.key is not None and b.head is _NONE and b.open > 0
-                    and (b.last_key is None or b.last_key < s.head_key) and not (s.live and b.idle)]
+                    and (b.last_key is None or b.last_key < top) and not (s.live and b.idle)]
         if not blockers:
             return s, None
         if not s.live or wait_s is None:
@@ -280,3 +281,9 @@ class LineFeed(Feed):
         ended (never while listening) or on close()."""
         for _, batch in self.events(tick, period_s):
             yield batch
+
+
+def _head_key(s: Source) -> int:
+    """The key of a keyed source's head (set together with the head)."""
+    assert s.head_key is not None
+    return s.head_key
