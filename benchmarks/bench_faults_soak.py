@@ -4,7 +4,7 @@ replayed stale publish, PLC restart), and every plan accounted for: one fate lin
 none unaccounted, none fired twice. A fault-free run of the same feed in the same invocation is
 the baseline.
 
-    .venv/bin/python benchmarks/bench_faults_soak.py [--seconds 600] [--baseline 60] [--protocol s7|modbus]
+    .venv/bin/python -m benchmarks.bench_faults_soak [--seconds 600] [--baseline 60] [--protocol s7|modbus]
 """
 from __future__ import annotations
 
@@ -21,14 +21,14 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+
+from tests.support.fault_proxy import FaultProxy, modbus_write_at, s7_write_at
+
+from foundation.config import load_config
+from host.transport import open_transport
+from plc_logic.layout import Layout
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))  # the fault proxy lives with the tests
-
-from fault_proxy import FaultProxy, modbus_write_at, s7_write_at  # noqa: E402
-
-from foundation.config import load_config  # noqa: E402
-from host.transport import open_transport  # noqa: E402
-from plc_logic.layout import Layout  # noqa: E402
 
 CFG = load_config(ROOT / "config" / "scenarios" / "paper.toml")
 LAYOUT = Layout.from_config(CFG)

@@ -12,7 +12,7 @@ baseline.
 Rendering (the HIL's and the tests' synthetic frames): `DepthRenderer.render` beside a
 straightforward renderer (every piece in float64, fresh normals for every pixel of every frame).
 
-    .venv/bin/python benchmarks/bench_fusion.py [--frames 60] [--pieces 300]
+    .venv/bin/python -m benchmarks.bench_fusion [--frames 60] [--pieces 300]
 """
 from __future__ import annotations
 

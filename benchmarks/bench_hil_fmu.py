@@ -8,7 +8,7 @@ Figures, each beside its baseline measured in this run:
 - the flights of a paper run: native (numpy, all pieces at once; baseline) vs through the FMU,
   median of `--repeat`, interleaved; doStep calls; the largest landing difference (mm).
 
-    .venv/bin/python benchmarks/bench_hil_fmu.py [--duration-s 200] [--repeat 3]
+    .venv/bin/python -m benchmarks.bench_hil_fmu [--duration-s 200] [--repeat 3]
 """
 from __future__ import annotations
 

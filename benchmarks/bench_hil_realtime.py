@@ -13,7 +13,7 @@ Figures, each beside its baseline measured in this run:
   depth frames' rendering, their segmentation, the fuser's matching and decisions, the NIR lines
   (CPU time per part and per frame; the budget is about 1 ms a frame for render + fuse).
 
-    .venv/bin/python benchmarks/bench_hil_realtime.py [--hours 1] [--every-s 60] [--scenario paper]
+    .venv/bin/python -m benchmarks.bench_hil_realtime [--hours 1] [--every-s 60] [--scenario paper]
 """
 from __future__ import annotations
 

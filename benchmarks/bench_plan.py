@@ -1,12 +1,12 @@
 """`flexsort plan` throughput and lone-line latency, against a straightforward planner.
 
 Baseline: per line json.loads, checks, the scalar model with scipy's brentq for the force and
-for the blow time (tests/reference_planner.py), json.dumps. Both plan the same JSON lines in
+for the blow time (tests/support/reference_planner.py), json.dumps. Both plan the same JSON lines in
 this one run. Targets (README "### `flexsort plan`"): `flexsort plan FILE` on 240 000 gangue
 lines, start-up included, at least 10x the baseline's lines/s; a lone line written to the stdin
 pipe of a running `flexsort plan` answered within 10 ms at the 95th percentile.
 
-    .venv/bin/python benchmarks/bench_plan.py [--lines N] [--mixed] [--baseline-lines N] [--lone N]
+    .venv/bin/python -m benchmarks.bench_plan [--lines N] [--mixed] [--baseline-lines N] [--lone N]
 """
 from __future__ import annotations
 
@@ -24,14 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
 
-from flexsort_cli import COMMAND  # noqa: E402
-from foundation.config import load_config  # noqa: E402
-from host.plan_stream import LinePlanner  # noqa: E402
-from host.planner import Planner  # noqa: E402
-from reference_planner import RefLine, plan_line  # noqa: E402
+from tests.support.flexsort_cli import COMMAND
+from foundation.config import load_config
+from host.plan_stream import LinePlanner
+from host.planner import Planner
+from tests.support.reference_planner import RefLine, plan_line
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 PACKAGES = ("foundation", "host", "plc_logic", "hil")

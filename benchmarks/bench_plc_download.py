@@ -8,7 +8,7 @@ same entry bytes and publish bytes written with the bare client. Throughput: bat
 detection lines (as one camera frame would bring) planned and downloaded back to back; floor:
 the same entry and publish writes of the same sizes.
 
-    .venv/bin/python benchmarks/bench_plc_download.py [--seconds 2] [--batch 64]
+    .venv/bin/python -m benchmarks.bench_plc_download [--seconds 2] [--batch 64]
 """
 from __future__ import annotations
 
@@ -20,16 +20,16 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from foundation.config import load_config  # noqa: E402
-from host.download import Downloader, entry_fields  # noqa: E402
-from host.plan_stream import LinePlanner  # noqa: E402
-from host.planner import Planner  # noqa: E402
-from host.transport import open_transport  # noqa: E402
-from plc_logic.codec import Codec, PlanEntry  # noqa: E402
-from plc_logic.layout import Layout  # noqa: E402
+from foundation.config import load_config
+from host.download import Downloader, entry_fields
+from host.plan_stream import LinePlanner
+from host.planner import Planner
+from host.transport import open_transport
+from plc_logic.codec import Codec, PlanEntry
+from plc_logic.layout import Layout
+
+ROOT = Path(__file__).resolve().parents[1]
 
 CFG = load_config()
 LAYOUT = Layout.from_config(CFG)

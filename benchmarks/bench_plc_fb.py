@@ -2,7 +2,7 @@
 beside the floor of a scan: reading the host block and writing the PLC state block of the image
 with the same struct calls and nothing else, measured in the same run.
 
-    .venv/bin/python benchmarks/bench_plc_fb.py [--scans 200000]
+    .venv/bin/python -m benchmarks.bench_plc_fb [--scans 200000]
 """
 from __future__ import annotations
 
@@ -10,14 +10,12 @@ import argparse
 import statistics
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from foundation.config import load_config  # noqa: E402
-from plc_logic.codec import Codec, PlanEntry  # noqa: E402
-from plc_logic.function_block import FunctionBlock  # noqa: E402
-from plc_logic.layout import Layout  # noqa: E402
+from foundation.config import load_config
+from plc_logic.codec import Codec, PlanEntry
+from plc_logic.function_block import FunctionBlock
+from plc_logic.layout import Layout
 
 CFG = load_config()
 LAYOUT = Layout.from_config(CFG)

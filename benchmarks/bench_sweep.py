@@ -3,7 +3,7 @@ pool of 2 (`local:2`) and a Dask LocalCluster of 2 (`dask-local:2`), side by sid
 the same grid; each executor's wall time includes starting its workers. Checks that the three
 sweep.csv files are the same bytes.
 
-    .venv/bin/python benchmarks/bench_sweep.py [--duration-s 30] [--seeds 2] [--repeat 2]
+    .venv/bin/python -m benchmarks.bench_sweep [--duration-s 30] [--seeds 2] [--repeat 2]
 
 Also the time to start and stop each executor's workers alone, and the machine's load average
 (the wall-clock ratios mean little on a machine other jobs load). The grid: paper, valves.open_latency_s 4-6 ms (3) × belt.speed_mps 1.3-1.5 (3) × seeds; with

@@ -7,7 +7,7 @@ import tomllib
 
 import pytest
 
-from flexsort_cli import ROOT, assert_user_error, flexsort, flexsort_here
+from tests.support.flexsort_cli import ROOT, assert_user_error, flexsort, flexsort_here
 from host.calibrate import CalibrationError, fit_compensation, read_columns, update_section
 from foundation.config import load_config
 

@@ -6,7 +6,7 @@ import tomllib
 
 import pytest
 
-from flexsort_cli import ROOT, assert_user_error, flexsort, flexsort_here
+from tests.support.flexsort_cli import ROOT, assert_user_error, flexsort, flexsort_here
 from foundation.errors import ConfigError
 from foundation.config import DEFAULT_CONFIG, load_config, schema
 

@@ -1,4 +1,4 @@
-"""Held-out scenes (tests/heldout_scenes.py: shapes, postures, clusters with valleys and steps,
+"""Held-out scenes (tests/support/heldout_scenes.py: shapes, postures, clusters with valleys and steps,
 made without the rig's renderer) through `flexsort fuse` alone: each gangue fused with its own
 depth piece, boxes, heights and centres within the issue's bounds."""
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests import heldout_scenes as H
+from tests.support import heldout_scenes as H
 
 PIECES = H.make_pieces(70, seed=7)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import csv
 import json
 
-from flexsort_cli import assert_user_error, flexsort, flexsort_here
+from tests.support.flexsort_cli import assert_user_error, flexsort, flexsort_here
 from foundation.config import REPO_CONFIG
 
 SCENARIOS = REPO_CONFIG / "scenarios"

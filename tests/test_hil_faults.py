@@ -16,7 +16,7 @@ from hil.fault_table import KINDS
 from hil.harness import Run, run
 from hil.metrics import hit_of, metrics
 from hil.report import write_pieces_csv
-from tests.flexsort_cli import assert_user_error, flexsort_here
+from tests.support.flexsort_cli import assert_user_error, flexsort_here
 
 SCENARIO = REPO_CONFIG / "scenarios" / "faults.toml"
 BLOWN = ("fired", "resent")

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flexsort_cli import assert_user_error, flexsort_here
+from tests.support.flexsort_cli import assert_user_error, flexsort_here
 from hil import fmu_load, harness, plant
 from hil.valves import Blows
 from foundation.config import REPO_CONFIG, load_config

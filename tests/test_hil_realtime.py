@@ -44,7 +44,7 @@ def test_realtime_over_a_real_protocol_fires_what_virtual_time_fires(listen, fas
 
 
 def test_a_soft_plc_that_cannot_listen_is_one_line_naming_the_url(capsys):
-    from flexsort_cli import assert_user_error, flexsort_here
+    from tests.support.flexsort_cli import assert_user_error, flexsort_here
 
     line = assert_user_error(flexsort_here(capsys, "hil", "run", "paper", "--set", "sim.duration_s=1", "--realtime",
                                            "--no-progress", "--listen", "s7://no-such-host.invalid:0"),

@@ -1,6 +1,6 @@
 """Every shipped scenario (config/scenarios/*.toml), run short, against its figure in README
 "Scenarios and figures" (parsed from the README table, so the two cannot drift apart), plus the
-independent audit (tests/audit_pieces.py) of a `--report` and the CLI's commissioning loop."""
+independent audit (tests/support/audit_pieces.py) of a `--report` and the CLI's commissioning loop."""
 from __future__ import annotations
 
 import json
@@ -8,8 +8,8 @@ import re
 
 import pytest
 
-from audit_pieces import audit
-from flexsort_cli import ROOT, flexsort
+from tests.support.audit_pieces import audit
+from tests.support.flexsort_cli import ROOT, flexsort
 from foundation.config import REPO_CONFIG, load_config
 from hil.harness import run
 from hil.metrics import metrics

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from flexsort_cli import COMMAND, ROOT, assert_user_error, flexsort, flexsort_here
+from tests.support.flexsort_cli import COMMAND, ROOT, assert_user_error, flexsort, flexsort_here
 
 # two keys × three values × two seeds, short runs
 GRID = ["paper", "--vary", "valves.open_latency_s=0.004:0.006:3", "--values", "belt.speed_mps=1.3,1.4,1.5",

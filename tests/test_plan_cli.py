@@ -8,9 +8,9 @@ import subprocess
 
 import numpy as np
 import pytest
-from flexsort_cli import COMMAND, ROOT, assert_user_error, flexsort
+from tests.support.flexsort_cli import COMMAND, ROOT, assert_user_error, flexsort
 from foundation.config import load_config
-from reference_planner import RefLine, Unplannable
+from tests.support.reference_planner import RefLine, Unplannable
 
 GOOD = {"id": "g", "class": "gangue", "encoder": 1000, "lane": 1, "x_m": 0.02,
         "a_m": 0.1, "b_m": 0.12, "h_m": 0.08}

@@ -1,5 +1,5 @@
 """The batch planner (host.planner) against the independent scalar reference of README "Planner"
-(tests/reference_planner.py: scipy root finding, one gangue at a time), plus its properties."""
+(tests/support/reference_planner.py: scipy root finding, one gangue at a time), plus its properties."""
 from __future__ import annotations
 
 import numpy as np
@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from foundation.config import load_config
 from host.planner import Planner, coil_offset_s, mask_table, port_order, wrap_int32
-from reference_planner import RefLine, Unplannable, port_mask
+from tests.support.reference_planner import RefLine, Unplannable, port_mask
 
 INT_FIELDS = ("ports", "ports_vertical", "ports_horizontal", "port_mask")
 

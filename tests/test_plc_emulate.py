@@ -11,12 +11,12 @@ from contextlib import contextmanager
 
 import snap7
 
-from flexsort_cli import COMMAND, ROOT, flexsort
+from tests.support.flexsort_cli import COMMAND, ROOT, flexsort
 from foundation.config import load_config
 from host.download import Downloader
 from host.transport import open_transport
 from plc_logic.layout import S7_TYPES, Layout
-from support.pty_link import PtyLink
+from tests.support.pty_link import PtyLink
 
 CFG = load_config()
 LAYOUT = Layout.from_config(CFG)
@@ -242,7 +242,7 @@ def soft_plc(listen: str, *sets: str):
 
 
 def test_an_s7_write_of_several_items_is_answered_item_by_item():
-    from plc_servers import RawS7
+    from tests.support.plc_servers import RawS7
 
     hb = LAYOUT.field("host_heartbeat").offset
     with soft_plc("s7://127.0.0.1:0?db=100") as (plc, url, notes):

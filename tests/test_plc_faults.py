@@ -1,5 +1,5 @@
 """Faults against real processes on 127.0.0.1: `plc emulate` (the soft PLC) and `plc download
---wait`, S7 and Modbus TCP, through tests/fault_proxy.py (cut, delay, stall, replay) and a PLC
+--wait`, S7 and Modbus TCP, through tests/support/fault_proxy.py (cut, delay, stall, replay) and a PLC
 restart. Each case checks what issue 10 asks: no plan fired twice, every plan one fate line
 (a record or `lost`), nothing that could still be blown lost, exit 1 exactly when a plan did not
 fire as planned, one summary line per fate, no traceback. Processes are ended by PID."""
@@ -16,8 +16,8 @@ from typing import Any, Iterator
 
 import pytest
 
-from fault_proxy import FaultProxy, modbus_write_at, s7_write_at
-from flexsort_cli import COMMAND, ROOT
+from tests.support.fault_proxy import FaultProxy, modbus_write_at, s7_write_at
+from tests.support.flexsort_cli import COMMAND, ROOT
 from host.transport import open_transport
 from test_plc_emulate import LAYOUT, RATE
 

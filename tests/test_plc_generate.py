@@ -7,9 +7,9 @@ import struct
 
 import pytest
 
-import plc_scenarios
-import st_interpreter
-from flexsort_cli import flexsort
+from tests.support import plc_scenarios
+from tests.support import st_interpreter
+from tests.support.flexsort_cli import flexsort
 from foundation.config import load_config
 from plc_logic.function_block import FBParams
 from plc_logic.generate import FILES, GENERATED, OPENPLC_PROFILE, openplc, sources, st
@@ -125,7 +125,7 @@ def small_st():
 
 @pytest.mark.parametrize("seed", range(3))
 def test_generated_st_matches_the_reference_scan_by_scan(small_st, seed):
-    """The random traffic of tests/plc_scenarios.py, through blark's parse tree: after every scan
+    """The random traffic of tests/support/plc_scenarios.py, through blark's parse tree: after every scan
     the ST's register image equals the reference's image (the compiled ST: test_plc_matiec.py)."""
     layout, program = small_st
     inst = [None]

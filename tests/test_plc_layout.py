@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flexsort_cli import assert_user_error, flexsort
+from tests.support.flexsort_cli import assert_user_error, flexsort
 from foundation.errors import ConfigError
 from foundation.config import load_config
 from plc_logic.codec import Codec, FireRecord, PlanEntry, wrap_i32

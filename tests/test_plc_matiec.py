@@ -9,12 +9,12 @@ from pathlib import Path
 
 import pytest
 
-import plc_scenarios
+from tests.support import plc_scenarios
 from foundation.config import load_config
 from plc_logic.function_block import FBParams
 from plc_logic.generate import FILES, GENERATED, st
 from plc_logic.layout import Layout
-from plc_tools import build_matiec, iec2c
+from tests.support.plc_tools import build_matiec, iec2c
 
 HARNESS = Path(__file__).resolve().parent / "c" / "fb_harness.c"
 BASE = load_config()

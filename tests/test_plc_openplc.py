@@ -11,13 +11,13 @@ import socket
 
 import pytest
 
-from flexsort_cli import flexsort
+from tests.support.flexsort_cli import flexsort
 from foundation.config import load_config
 from plc_logic.codec import wrap_i32
 from plc_logic.function_block import FBParams
 from plc_logic.generate import FILES, GENERATED, OPENPLC_PROFILE, openplc
 from plc_logic.layout import HOST, Layout
-from plc_tools import ModbusWrites, build_matiec, iec2c, openplc_runtime, stop, tool
+from tests.support.plc_tools import ModbusWrites, build_matiec, iec2c, openplc_runtime, stop, tool
 
 PROFILE = str(OPENPLC_PROFILE)
 CFG = load_config(OPENPLC_PROFILE).with_values({"plc.simulate_encoder": True})

@@ -7,7 +7,7 @@ import socket
 import subprocess
 import time
 
-from flexsort_cli import COMMAND, ROOT, assert_user_error, flexsort
+from tests.support.flexsort_cli import COMMAND, ROOT, assert_user_error, flexsort
 from test_plc_emulate import PER_SCAN, BareS7, detections, emulator
 
 

@@ -9,14 +9,14 @@ import time
 
 import pytest
 
-from flexsort_cli import assert_user_error, flexsort
+from tests.support.flexsort_cli import assert_user_error, flexsort
 from foundation.config import load_config
 from host.download import Downloader, DownloadError, RingFullError
 from host.transport import TransportError, UrlError, open_transport, parse_url
 from plc_logic.codec import Codec
 from plc_logic.layout import HOST, PLC, S7_TYPES, Layout
-from support.pty_link import PtyLink
-from plc_servers import CuttingRelay, modbus_db, plc_image, s7_db
+from tests.support.pty_link import PtyLink
+from tests.support.plc_servers import CuttingRelay, modbus_db, plc_image, s7_db
 
 CFG = load_config().with_values({"plc.ring_capacity": 40, "plc.ring_full_timeout_s": 0.3,
                                  "plc.reconnect_timeout_s": 3.0})

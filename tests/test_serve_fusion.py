@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from flexsort_cli import COMMAND, ROOT, assert_user_error, flexsort, flexsort_here
+from tests.support.flexsort_cli import COMMAND, ROOT, assert_user_error, flexsort, flexsort_here
 from host.fusion.frame_io import stream_frames, write_record
 from hil.scene_render import DepthRenderer, make_scene
 from host.line_feed import Feed

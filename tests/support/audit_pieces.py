@@ -1,6 +1,6 @@
 """An independent audit of a `flexsort hil run --report DIR` directory, from its files only
 (pieces.csv, metrics.json, config.json) and README's statement of the plant: nothing of hil/ or
-host/ is imported. Usage: python tests/audit_pieces.py DIR  (exit 1 when a check fails).
+host/ is imported. Usage: python tests/support/audit_pieces.py DIR  (exit 1 when a check fails).
 
 - bookkeeping: every count and ratio of metrics.json recomputed from the rows, exactly; each row's
   hit and bin from its own Δv and landing;

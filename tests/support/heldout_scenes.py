@@ -11,7 +11,7 @@ far side of a tall piece and the belt behind it are hidden as they are for a rea
 Frames: 30 frames/s, abutting, 20 frames/s at 1.4 m/s; written as .npy files with
 `enc<COUNT>` names, 16-bit PNGs with index.csv, or a record stream; encoder counts may wrap.
 
-    .venv/bin/python -m tests.heldout_scenes [--pieces 200] [--camera height-map|pinhole] [--mode 30fps|abutting|20fps]
+    .venv/bin/python -m tests.support.heldout_scenes [--pieces 200] [--camera height-map|pinhole] [--mode 30fps|abutting|20fps]
 """
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CELL = 0.00075  # the height field's cell (m)
 SPEED = 1.4
 PPM = 10000.0
