@@ -123,6 +123,7 @@ def run(listen: str, seconds: float, batch: int, samples: int) -> dict:
             k = min(batch, free)
             entries = [PlanEntry((dl.write_index + i) & 0xFFFFFFFF, i % LAYOUT.lanes, enc, 1, 1000) for i in range(k)]
             wi = (dl.write_index + k) & 0xFFFFFFFF
+            dl.core.heartbeat = (dl.core.heartbeat + 1) & 0xFFFFFFFF  # a publish bumps it (the watchdog)
             bare_publish(t, entries, wi, dl.heartbeat)
             dl.core.write_index = wi
             m += k
