@@ -11,7 +11,7 @@ the plans still queued (the line goes on).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Generator
+from typing import TYPE_CHECKING, Any, Callable, Generator
 
 import numpy as np
 import simpy
@@ -69,6 +69,13 @@ class PlanLog:
         self.dropped = np.zeros(n, dtype=bool)
 
 
+class LinkLost(Exception):
+    """The request got no answer within `plc.timeout_s` (the link or the PLC is down)."""
+
+
+RETRY_US = 50_000  # a lost connection is tried again after this (as host.download's first retry)
+
+
 class Host:
     """The host service of the rig."""
 
@@ -96,12 +103,12 @@ class Host:
             full_timeout=round(cfg.plc.ring_full_timeout_s * US), full_poll=self.poll_us,
             late_tolerance_pulses=FBParams.from_config(cfg).late_tolerance_pulses, name="PLC", unit="µs"))
         self.requests = 0
-        self.fire_log_poll_us: int | None = None  # set: read the fire log back this often (faults need it)
-        self._next_poll = 0
+        self.timeout_us = max(1, round(cfg.plc.timeout_s * US))
+        self.on_events: Callable[[list[Event]], None] | None = None  # every event of the core (hil.faults)
+        self.poll_fire_log = False  # read the fire log every plc.poll_s (hil.faults: to recover as serve does)
         self._kick = env.event()  # new plans for the connection
         self._progress = env.event()  # plans published or lost
-        env.process(self.run())
-        env.process(self.beat())
+        self.procs = (env.process(self.run()), env.process(self.beat()))
 
     # -- the link -----------------------------------------------------------------------------
     def _perform(self, req: Request) -> Generator[simpy.Event, None, bytes | None]:
@@ -111,6 +118,9 @@ class Host:
         now = int(env.now)
         arrive = link.one_way(now, "up")
         answer = None
+        if not link.up(arrive):  # a fault cut the link or the PLC is off: no answer comes
+            yield env.timeout(self.timeout_us)
+            raise LinkLost
         if isinstance(req, Read):
             yield env.timeout(arrive - now)
             answer = plc.read_bytes(req.offset, req.size)
@@ -119,6 +129,9 @@ class Host:
             plc.deliver(arrive, req.offset, req.data)
             back = link.one_way(arrive, "down")
         self.requests += 1
+        if not link.up(back):  # it got there, its answer did not
+            yield env.timeout(max(0, now + self.timeout_us - env.now))
+            raise LinkLost
         yield env.timeout(back - env.now)
         return answer
 
@@ -136,26 +149,35 @@ class Host:
         it is back, a fresh `DownloadCore` for a new host session."""
         env, core = self.env, self.core
         core.connected(env.now)
+        polled = env.now
         while True:
             yield from self._stalled()
-            if self.fire_log_poll_us is not None and env.now >= self._next_poll:
-                core.request_poll()
-                self._next_poll = int(env.now) + self.fire_log_poll_us
+            if self.poll_fire_log and core.inflight and env.now - polled >= self.poll_us:
+                core.request_poll()  # as `serve`: the records tell of cancels and restarts
+                polled = env.now
             req = core.next_request(env.now)
             self._events(core.take_events())
             if req is None:
                 wake = core.wake_at(env.now)
-                if self.fire_log_poll_us is not None:
-                    wake = self._next_poll if wake is None else min(wake, self._next_poll)
+                if self.poll_fire_log and core.inflight:
+                    wake = polled + self.poll_us if wake is None else min(wake, polled + self.poll_us)
                 if not self._kick.triggered:
                     yield self._kick if wake is None else env.timeout(max(1, wake - env.now)) | self._kick
                 self._kick = env.event()
                 continue
-            answer = yield from self._perform(req)
+            try:
+                answer = yield from self._perform(req)
+            except LinkLost:  # as host.download: reconnect, the core syncs
+                core.lost()
+                yield env.timeout(RETRY_US)
+                core.connected(env.now)
+                continue
             core.receive(answer, env.now)
             self._events(core.take_events())
 
     def _events(self, events: list[Event]) -> None:
+        if self.on_events is not None and events:
+            self.on_events(events)
         log, moved = self.log, False
         for ev in events:
             if isinstance(ev, Published):

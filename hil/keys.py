@@ -2,13 +2,16 @@
 [plant], [bins]. The planner never reads [plant], [valves] or [bins]: they are the truth."""
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from foundation.errors import ConfigError
 from foundation.config import Config, fraction, key, non_negative, one_of, positive, section, validator
+from hil.fault_table import check_against, parse_faults
 
 STRATEGIES = ("nir-fixed", "depth-fixed", "flexible")
 
 
-def _int_range(lo: int, hi: int):
+def _int_range(lo: int, hi: int) -> Callable[[int], str | None]:
     def check(v: int) -> str | None:
         return None if lo <= v <= hi else f"must be within [{lo}, {hi}]"
 
@@ -28,6 +31,7 @@ class Sim:
     encoder_start: int = key(0, "encoder count at t = 0 (signed 32-bit; set near 2147483647 to exercise the wrap)", _int_range(-2 ** 31, 2 ** 31 - 1))
     every_scan: bool = key(False, "call the function block at every scan instead of only at the scans where something can change (a brute-force reference for the fast mode)")
     scan_phase_s: float = key(0.0, "time of the PLC's first scan after t = 0 (s), within one scan", non_negative)
+    faults: tuple = key((), "faults injected into the run: the top-level array of tables [[faults]], each with kind, at_s, for_s and its kind's keys (README, HIL, Faults)", parse=parse_faults, table="faults")
 
 
 @section("host")
@@ -115,10 +119,12 @@ class Plant:
     row_pitch_m: float = key(0.022, "spacing of the nozzle rows, across the jet axis (m)", positive)
     col_pitch_m: float = key(0.025, "spacing of the nozzle columns across the lane; column (grid_cols-1)//2, the first the planner fills, sits on the lane's centre line (m)", positive)
     array_offset_m: float = key(0.015, "the rows' centre sits this far above the aim point, across the jet (m)")
-    aim_height_m: float = key(0.05, "the array is aimed where a piece of this height crosses the blow level (m)", non_negative)
+    nozzle_x_m: float = key(0.3463, "the real mounting: the nozzle array's aim point (on its jet axis, jet_standoff_m from the nozzle face), horizontal distance downstream of the discharge edge (m); the default is where the paper rig's geometry puts it at 1.4 m/s (a 50 mm piece's centre crossing the blow level); the planner's geometry keys are only its estimate")
+    nozzle_z_m: float = key(-0.2750, "the real mounting: height of the aim point from the belt's top surface, negative below (m)")
+    angle_error_deg: float = key(0.0, "the real jet angle minus the angle the line sets (eq. (4) or nozzles.angle_deg) (deg)")
     spin_sigma: float = key(0.4, "a push off a piece's centre spins it: relative spread (1 sigma) of the force at full eccentricity", non_negative)
-    valve_rise_s: float = key(0.0015, "the jet's force rises linearly over this time after the valve opens (s)", non_negative)
-    valve_fall_s: float = key(0.002, "the jet's force falls linearly over this time after the valve closes (s)", non_negative)
+    valve_rise_s: float = key(0.0015, "the jet's force rises linearly over this time from the moment the air is on at the nozzle (s)", non_negative)
+    valve_fall_s: float = key(0.002, "the jet's force falls linearly over this time, ending when the air is off (within valves.close_latency_s: coil off → air off) (s)", non_negative)
     belt_speed_factor: float = key(1.0, "real belt speed / belt.speed_mps (drive and roller wear)", positive)
     belt_ripple: float = key(0.005, "amplitude of the belt's speed ripple, relative", _below_one)
     belt_ripple_hz: float = key(1.7, "frequency of the belt's speed ripple (Hz)", positive)
@@ -156,7 +162,11 @@ def check_hil(cfg: Config) -> None:
                           f"(got {f.flat_fraction} + {f.oblate_fraction})")
     if not b.gangue_min_m < b.gangue_max_m:
         raise ConfigError(f"bins.gangue_max_m: must exceed bins.gangue_min_m ({b.gangue_min_m} m) (got {b.gangue_max_m})")
+    check_against(cfg.sim.faults, cfg.belt.lanes, cfg.nozzles.grid_rows * cfg.nozzles.grid_cols)
     if cfg.sim.scan_phase_s >= cfg.plc.scan_s:
         raise ConfigError(f"sim.scan_phase_s: must be below plc.scan_s ({cfg.plc.scan_s} s) (got {cfg.sim.scan_phase_s})")
+    if cfg.plant.valve_fall_s > cfg.valves.close_latency_s:
+        raise ConfigError(f"plant.valve_fall_s: the jet's fall ends when the air is off and must lie within the close "
+                          f"(valves.close_latency_s = {cfg.valves.close_latency_s} s) (got {cfg.plant.valve_fall_s})")
     if cfg.host.fixed_ports > cfg.nozzles.max_ports:
         raise ConfigError(f"host.fixed_ports: must be <= nozzles.max_ports ({cfg.nozzles.max_ports}) (got {cfg.host.fixed_ports})")

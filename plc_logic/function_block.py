@@ -10,8 +10,8 @@ Usage (the HIL harness, the soft PLC, tests)::
         ev.lane, ev.on, ev.off, ev.mask        # ports opened, ports closed, the lane's new outputs
     t = fb.next_event_us(pulses_per_s)         # earliest time a scan would change anything
 
-`now_us` is the PLC's microsecond clock (an int; only its low 32 bits reach the image; it must
-not run backwards), `encoder` the belt count (any int, used as signed 32-bit with wrap-around).
+`now_us` is the PLC's microsecond clock (an int; only its low 32 bits reach the image; elapsed
+times are (now - then) mod 2³² as in the ST, also when it steps backwards), `encoder` the belt count (any int, used as signed 32-bit with wrap-around).
 A scan reads only the host-owned bytes of `image` (write_index, host_heartbeat, the plan ring)
 and writes only PLC-owned bytes.
 
@@ -33,7 +33,7 @@ One scan, in this order (the same in SCL and ST):
  3. close: every blowing entry whose duration has elapsed (now - on_us >= duration) closes.
  4. take: entries read_index..accepted-1 move into the lowest free pending slots; an entry
     whose seq is not its ring index, whose lane is out of range, or with no port or zero
-    duration is rejected (logged `invalid`); a duration above `max_duration_us` is clamped. If
+    duration is rejected (logged `invalid`, with the ring index as seq); a duration above `max_duration_us` is clamped. If
     the pending table is full the rest wait in the ring (`overflow` counts the scan).
  5. fire: every pending entry with d = fire_pulse - encoder <= 0 (signed 32-bit, evaluated at
     every scan, so an encoder jump of any size is handled by the same rule) is due: d below
@@ -79,6 +79,8 @@ class FBParams(NamedTuple):
     late_tolerance_pulses: int
     watchdog_us: int
     scan_us: int
+    sim_upulses_per_scan: int = 0  # the OpenPLC program's own encoder (plc.simulate_encoder): µpulses a scan
+
 
     @classmethod
     def from_config(cls, cfg: Config) -> "FBParams":
@@ -87,7 +89,8 @@ class FBParams(NamedTuple):
         return cls(max_duration_us=round(p.max_duration_s * 1e6),
                    late_tolerance_pulses=math.ceil((p.late_tolerance_s + p.scan_s) * pulses_per_s - 1e-9),
                    watchdog_us=round(p.watchdog_s * 1e6),
-                   scan_us=max(1, round(p.scan_s * 1e6)))
+                   scan_us=max(1, round(p.scan_s * 1e6)),
+                   sim_upulses_per_scan=round(p.scan_s * pulses_per_s * 1e6) if p.simulate_encoder else 0)
 
 
 class ValveEvent(NamedTuple):
@@ -125,7 +128,7 @@ class FunctionBlock:
         self.started = False
         self.tripped = True
         self._last_hb = 0
-        self._hb_u = 0
+        self._hb_u = self._hb_raw = 0
         self._now_u = self._enc_u = 0
         self._now = self._enc = 0
         self._accepted = self._last_wi = 0
@@ -175,12 +178,15 @@ class FunctionBlock:
             self._now, self._enc = now, enc
             self._start(image, now, enc)
         else:
-            self._now_u += (now - self._now) & M32
+            tick = ((now - self._now + 0x80000000) & M32) - 0x80000000
+            self._now_u += tick
             step = ((enc - self._enc + 0x80000000) & M32) - 0x80000000
             self._enc_u += step
             self._now, self._enc = now, enc
             if step < 0 and self._pending:
                 self._rekey()
+            if tick < 0:
+                self._rekey_clock()
         self.plc_heartbeat = (self.plc_heartbeat + 1) & M32
         off, block = self._host
         wi, hb = block.unpack_from(image, off)
@@ -197,12 +203,12 @@ class FunctionBlock:
         self._last_wi = wi
         # 2. watchdog
         if hb != self._last_hb:
-            self._last_hb, self._hb_u, self.tripped = hb, self._now_u, False
+            self._last_hb, self._hb_u, self._hb_raw, self.tripped = hb, self._now_u, now, False
         elif not self.tripped and self._now_u >= self._hb_u + self.params.watchdog_us:
             self._trip(image, touched)
         # 3. close
         if self._active and self._active[0][0] <= self._now_u:
-            due = []
+            due: list[int] = []
             while self._active and self._active[0][0] <= self._now_u:
                 due.append(heapq.heappop(self._active)[1])
             for slot in sorted(due):
@@ -212,10 +218,10 @@ class FunctionBlock:
             status |= self._take(image, (self._accepted - self.read_index) & M32)
         # 5. fire
         if self._pending and self._pending[0][0] <= self._enc_u:
-            due = []
+            fire = []
             while self._pending and self._pending[0][0] <= self._enc_u:
-                due.append(heapq.heappop(self._pending))
-            for fire_u, slot in sorted(due, key=lambda d: d[1]):
+                fire.append(heapq.heappop(self._pending))
+            for fire_u, slot in sorted(fire, key=lambda d: d[1]):
                 self._fire_phase(image, slot, self._enc_u - fire_u, touched)
         # 6. outputs and header
         events = self._outputs(image, touched) if touched else []
@@ -233,7 +239,7 @@ class FunctionBlock:
         self._accepted = self._last_wi = self.read_index
         self._last_hb = c.get(image, "host_heartbeat")
         self._now_u, self._enc_u = now, enc
-        self._hb_u = now
+        self._hb_u = self._hb_raw = now
         self.tripped = True
         self.started = True
         for slot in range(self._n_slots):
@@ -257,6 +263,15 @@ class FunctionBlock:
         self._pending = [(self._enc_u + wrap_i32(self._fire[slot] - self._enc), slot) for _, slot in self._pending]
         heapq.heapify(self._pending)
 
+    def _rekey_clock(self) -> None:
+        """After the clock ran backwards: close times and the watchdog from the elapsed time as the
+        ST computes it, (now - then) mod 2**32."""
+        now, now_u = self._now, self._now_u
+        self._active = [(now_u + self._dur[slot] - ((now - self._on_us[slot]) & M32), slot)
+                        for _, slot in self._active]
+        heapq.heapify(self._active)
+        self._hb_u = now_u - ((now - self._hb_raw) & M32)
+
     def _trip(self, image: bytearray, touched: set[int]) -> None:
         """The host is gone: cut what blows, cancel what is pending or accepted in the ring."""
         self.tripped = True
@@ -271,9 +286,10 @@ class FunctionBlock:
                 self._skip(image, slot, FLAG["watchdog"])
         c, lay = self.codec, self.layout
         while self.read_index != self._accepted:
-            seq, lane, pulse, mask, _ = c.decode_entry(image, lay.ring_offset(self.read_index))
-            self.read_index = (self.read_index + 1) & M32
-            self._log(image, FireRecord(seq, lane, FLAG["watchdog"] | NOT_FIRED, mask, pulse, self._enc, self._enc, 0))
+            ri = self.read_index
+            _, lane, pulse, mask, _ = c.decode_entry(image, lay.ring_offset(ri))
+            self.read_index = (ri + 1) & M32
+            self._log(image, FireRecord(ri, lane, FLAG["watchdog"] | NOT_FIRED, mask, pulse, self._enc, self._enc, 0))
 
     def _take(self, image: bytearray, waiting: int) -> int:
         c, lay, p = self.codec, self.layout, self.params
@@ -286,7 +302,7 @@ class FunctionBlock:
             self.read_index = (ri + 1) & M32
             if seq != ri or lane >= lay.lanes or mask == 0 or dur == 0:
                 self.rejected = (self.rejected + 1) & M32
-                self._log(image, FireRecord(seq, lane, FLAG["invalid"] | NOT_FIRED, mask, pulse,
+                self._log(image, FireRecord(ri, lane, FLAG["invalid"] | NOT_FIRED, mask, pulse,
                                             self._enc, self._enc, 0))
                 continue
             flags = 0

@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{f['offset']:>6}  {f['type']:<6} {f['owner']:<5} {f['name']}{value}")
     v = doc["valves"]
     print(f"{v['offset']:>6}  DWORD  plc   valves[0..{v['count'] - 1}]")
-    for name in ("plan_ring", "fire_log"):
+    for name in ("plan_ring", "fire_log", "pending_table"):
         r = doc[name]
         fields = ", ".join(f"{f['name']}@{f['offset']}:{f['type']}" for f in r["fields"])
         print(f"{r['offset']:>6}  {r['owner']:<12} {name}[0..{r['capacity'] - 1}], stride {r['stride']}: {fields}")

@@ -18,12 +18,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Iterator, Sequence
+from typing import TYPE_CHECKING, Callable, Iterator, Protocol, Sequence
 
 import numpy as np
 
 from foundation.config import Config
-from host.fusion.depth import DepthCamera
+from host.fusion.camera import DepthCamera
+from host.fusion.keys import view_camera
 
 if TYPE_CHECKING:
     from host.fusion.fuser import Fuser
@@ -61,6 +62,14 @@ class TruthPiece:
 
     def lane(self, lane_width_m: float, lanes: int) -> int:
         return min(max(int(self.y_m // lane_width_m), 0), lanes - 1)
+
+
+class Renderer(Protocol):
+    """A depth camera's renderer (height map or pinhole): `cam` is the view the host measures."""
+
+    cam: DepthCamera
+
+    def render(self, pieces: Sequence[TruthPiece], encoder: int, reuse: bool = False) -> np.ndarray: ...
 
 
 NOISE_BANK_FRAMES = 4  # frames' worth of pixel noise drawn once; each frame takes a window of it
@@ -303,7 +312,7 @@ class Scene:
     def truth(self) -> dict[str, TruthPiece]:
         return {p.id: p for p in self.pieces}
 
-    def events(self, renderer: DepthRenderer) -> Iterator[tuple[str, object, int]]:
+    def events(self, renderer: "Renderer") -> Iterator[tuple[str, object, int]]:
         """("nir", obj, encoder) and ("frame", array, encoder) in encoder order (frames rendered lazily)."""
         ppm = self.cfg.encoder.pulses_per_m
         cam = renderer.cam
@@ -338,7 +347,7 @@ def make_scene(cfg: Config, n: int = 200, touching: float = 0.5, gangue_fraction
     rng = np.random.default_rng(seed)
     ppm, v = cfg.encoder.pulses_per_m, cfg.belt.speed_mps
     lanes, width = cfg.belt.lanes, cfg.belt.lane_width_m
-    cam = DepthCamera.from_config(cfg)
+    cam = view_camera(cfg)
     placed: list[tuple[TruthPiece, float, float]] = []  # piece, s (belt-fixed, later = larger), y
     touching_ids: set[str] = set()
     front = [0.0] * lanes  # per lane: the s beyond which the next cluster starts
@@ -394,7 +403,7 @@ def make_scene(cfg: Config, n: int = 200, touching: float = 0.5, gangue_fraction
     return Scene(pieces, nir, encs, cfg, touching_ids)
 
 
-def run_scene(scene: Scene, fuser: "Fuser", renderer: DepthRenderer,
+def run_scene(scene: Scene, fuser: "Fuser", renderer: "Renderer",
               skip: Callable[[str, int], bool] | None = None) -> list[dict]:
     """Feed a scene's NIR lines and frames to `fuser` in encoder order; all fused records.
     `skip(kind, encoder)` may drop events (a dead or flaky camera)."""
@@ -450,7 +459,7 @@ def pack_pieces(cfg: Config, n: int, x_range: tuple[float, float], touching: flo
     """`n` pieces scattered over the belt between x_range (at encoder 0) and across the depth
     view, none overlapping; a share `touching` of them placed touching an earlier one."""
     rng = np.random.default_rng(seed)
-    cam = DepthCamera.from_config(cfg)
+    cam = view_camera(cfg)
     y_lo = cam.across_origin_m + 0.005
     y_hi = cam.across_origin_m + cam.cols * cam.pixel_across_m - 0.005
     placed: list[TruthPiece] = []
