@@ -100,7 +100,7 @@ def check(lines: list[str], proc: subprocess.Popen, stdout: str, stderr: str,
           plc_records: list[dict[str, Any]]) -> dict[str, str]:
     """The invariants of every case; the fate of each plan id."""
     assert "Traceback" not in stderr, stderr
-    got = fates(stdout)
+    got = {i: v for i, v in fates(stdout).items() if i is not None}  # id null: a record of no plan of ours
     ids = [json.loads(x)["id"] for x in lines]
     assert sorted(got) == sorted(ids), stderr  # every plan one fate line ...
     assert all(len(v) == 1 for v in got.values()), got  # ... and only one
