@@ -469,21 +469,17 @@ class DownloadCore:
 
     def _clobbered(self, rec: FireRecord) -> None:
         """An `invalid` record: the host never writes an invalid entry, so a replayed old slot
-        write overwrote one of ours in that slot before the PLC took it (the record carries the
-        replayed entry). The victim is our latest plan of that slot the PLC has taken."""
-        cap = self.layout.ring_capacity
-        cands = [s for s in self.inflight if s % cap == rec.seq % cap and s != rec.seq
-                 and (self.read_index - s - 1) & M32 < HALF]
-        if not cands:
+        write overwrote ours before the PLC took it. The FB logs the ring index as the seq, so
+        the victim is our plan of that seq (the record carries the replayed entry's fields)."""
+        plan = self.inflight.pop(rec.seq, None)
+        if plan is None:
             self._events.append(Logged(rec, None))
             return
-        victim = max(cands, key=lambda s: (s - self.read_index) & M32)
-        plan = self.inflight.pop(victim)
-        self._events.append(Note(f"{self.limits.name}: seq {victim} (id {plan.ident!r}) was rejected: a replayed "
-                                 f"write of seq {rec.seq} overwrote its ring slot"))
+        self._events.append(Note(f"{self.limits.name}: seq {rec.seq} (id {plan.ident!r}) was rejected: a replayed "
+                                 "write overwrote its ring slot"))
         if not self._resend(plan, "clobbered"):
             self._events.append(Lost(plan, "clobbered", f"a replayed write overwrote its ring slot and its pulse "
-                                                        f"is past (seq {victim})"))
+                                                        f"is past (seq {rec.seq})"))
 
     def _ahead(self, plan: Plan) -> bool:
         return self.encoder is not None and \
