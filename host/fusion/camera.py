@@ -120,14 +120,16 @@ class DepthCamera:
 
 
 
-def check_frame(cam: DepthCamera, frame: object) -> None:
-    """FrameError unless `frame` is a 2-D numeric array of the camera's raw shape."""
+def check_frame(cam: DepthCamera, frame: object) -> np.ndarray:
+    """`frame` itself (typed as the array it was checked to be); FrameError unless it is a 2-D
+    numeric array of the camera's raw shape."""
     if not isinstance(frame, np.ndarray):
         raise FrameError(f"not an array (got {type(frame).__name__})")
     if frame.ndim != 2 or frame.shape != cam.raw_shape:
         raise FrameError(f"shape {tuple(frame.shape)}, expected {cam.raw_shape}")
     if frame.dtype.kind not in "uif" or frame.dtype.itemsize > 8:
         raise FrameError(f"dtype {frame.dtype}, expected an unsigned, signed or float array")
+    return frame
 
 
 def frame_heights(cam: DepthCamera, frame: object, plane: np.ndarray | float,
@@ -135,12 +137,12 @@ def frame_heights(cam: DepthCamera, frame: object, plane: np.ndarray | float,
     """Heights above the belt plane (float32 m, canonical layout) of `rows` of a raw frame, and
     the number of invalid pixels (set to 0); FrameError when the frame is unusable.
     `reverse`: the rows in reverse order (as the mosaic stores them)."""
-    check_frame(cam, frame)
-    canon = cam.canonical(frame)[rows]
+    raw = check_frame(cam, frame)
+    canon = cam.canonical(raw)[rows]
     if reverse:
         canon = canon[::-1]
     z = np.multiply(canon, np.float32(cam.unit_m), dtype=np.float32, casting="unsafe")
-    if np.isscalar(plane):
+    if not isinstance(plane, np.ndarray):  # a level plane (plane_m gives a scalar)
         if plane:
             z -= np.float32(plane)
     else:
@@ -151,7 +153,7 @@ def frame_heights(cam: DepthCamera, frame: object, plane: np.ndarray | float,
     ok = (z <= lim) & (z >= -lim)  # False for NaN too
     n_bad = int(ok.size - np.count_nonzero(ok))
     if n_bad > cam.max_invalid_fraction * ok.size:
-        what = "NaN or out-of-range" if frame.dtype.kind == "f" else "out-of-range"
+        what = "NaN or out-of-range" if raw.dtype.kind == "f" else "out-of-range"
         raise FrameError(f"{n_bad} of {ok.size} pixels are {what} "
                          f"(more than depth_camera.max_invalid_fraction = {cam.max_invalid_fraction})")
     z[~ok] = 0.0
@@ -164,7 +166,7 @@ def material_threshold(cam: DepthCamera, plane: np.ndarray | float) -> np.ndarra
     computed as frame_heights does (float32 count × unit − plane), exceeds min_height_m: a
     raw frame thresholded against it gives exactly the mask of its heights."""
     u, mh = np.float32(cam.unit_m), np.float32(cam.min_height_m)
-    p = np.float32(plane) if np.isscalar(plane) else plane
+    p = plane if isinstance(plane, np.ndarray) else np.float32(plane)
 
     def height(t: np.ndarray) -> np.ndarray:
         return t * u - p

@@ -114,10 +114,10 @@ class DepthSegmenter:
         self.splitter = BlobSplitter(params, cam.min_height_m)
         self.seen_from: tuple[float, float, float] | None = None  # a pinhole camera's optical centre (x, y, z)
         self._plane = cam.plane_m()
-        if np.isscalar(self._plane):
-            self._plane_lo = self._plane_hi = np.float32(self._plane)
-        else:
+        if isinstance(self._plane, np.ndarray):
             self._plane_lo, self._plane_hi = self._plane.min(), self._plane.max()
+        else:
+            self._plane_lo = self._plane_hi = np.float32(self._plane)
         self._raw_thr = material_threshold(cam, self._plane)
         self._thresholds: dict[np.dtype, np.ndarray] = {}
         cap = 3 * cam.rows + params.max_rows + 16
@@ -157,6 +157,7 @@ class DepthSegmenter:
         """Room in the buffer for belt rows up to `top`, keeping rows from `_start` (and `_hi`)."""
         if top - self._base + 1 <= len(self._buf):
             return
+        assert self._hi is not None, "_ensure runs once a mosaic is open (_reset set _hi)"
         keep_from = min(self._start, self._hi)
         n_keep = self._hi - keep_from + 1
         cap = max(len(self._buf), top - keep_from + 1 + 16)
@@ -201,7 +202,7 @@ class DepthSegmenter:
             def heights(k0: int, k1: int, c0: int, c1: int, out: np.ndarray) -> None:
                 i0, i1 = top - k1 + 1, top - k0 + 1  # canonical rows, reversed below
                 np.multiply(canon[i0:i1, c0:c1][::-1], u, out=out, dtype=np.float32, casting="unsafe")
-                if np.isscalar(plane):
+                if not isinstance(plane, np.ndarray):  # a level plane
                     if plane:
                         out -= np.float32(plane)
                 else:
@@ -274,6 +275,7 @@ class DepthSegmenter:
             self._reset(new_lo, gap_below=True)
         self._ensure(top)
         b = self._base
+        assert self._hi is not None, "_reset above or an earlier frame set it"
         if self._hi + 1 < new_lo:  # a small gap: repeat the last row
             self._buf[self._hi + 1 - b:new_lo - b] = self._buf[self._hi - b]
             self._mbuf[self._hi + 1 - b:new_lo - b] = self._mbuf[self._hi - b]
@@ -298,6 +300,7 @@ class DepthSegmenter:
     # -- segmentation -----------------------------------------------------------------
     def _region_mask(self) -> np.ndarray:
         """Material mask of the live rows, False-padded to a multiple of 8 rows and columns."""
+        assert self._hi is not None, "called from _segment, on an open mosaic"
         i0 = self._start - self._base
         rows = self._hi - self._start + 1
         r8 = -(-rows // 8) * 8
@@ -376,6 +379,7 @@ class DepthSegmenter:
         `final` (then it is measured and flagged `final`); of a carried blob that splits into
         several pieces, those clear of the newest row are measured now and the rest carried."""
         b, start, hi = self._base, self._start, self._hi
+        assert hi is not None, "_segment runs on an open mosaic (push and flush check _hi)"
         region = self._buf[start - b:hi + 1 - b]
         rows = len(region)
         mregion = self._region_mask()
