@@ -76,7 +76,7 @@ class DepthPath:
         hi = np.searchsorted(s, travel - self.lo + self.reach, "right")
         frame = self.renderer.render(self.truth[lo:hi], seen, reuse=True)  # (the fuser keeps no frame)
         self.frames += 1
-        return self.fuser.feed_frame(frame, int(wrap_int32(encoder)), frame_id=self.frames)
+        return self.fuser.feed_frame(frame, int(wrap_int32(np.asarray(encoder))), frame_id=self.frames)
 
     def feed_nir(self, idx: np.ndarray) -> list[dict]:
         """The NIR camera's detections of pieces `idx` (one frame of the NIR camera)."""

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Iterator, Protocol, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Protocol, Sequence
 
 import numpy as np
 
@@ -92,7 +92,7 @@ class DepthRenderer:
         self.noise_m = noise_m
         self.dropout = dropout  # share of pixels returned as NaN (float) or 0 (integer)
         self.rng = np.random.default_rng(seed)
-        self.dtype = np.dtype(dtype)
+        self.dtype: np.dtype[Any] = np.dtype(dtype)
         cam = self.cam
         self._xf = cam.row_x().astype(np.float32)
         self._yf = cam.col_y().astype(np.float32)
@@ -193,11 +193,11 @@ class DepthRenderer:
                 self._as_delivered(self._plane_counts.copy(), self._bare)
             bare = self._bare
         in_place = reuse and bare is not None and self.dropout == 0
-        if in_place:
-            out = bare
-        elif bare is not None:
-            out = bare.copy()
+        out: np.ndarray
+        if bare is not None:
+            out = bare if in_place else bare.copy()
         else:
+            assert noise is not None, "without noise the bare-belt bank is used"
             out = np.empty((cam.rows, cam.cols), dtype=self.dtype)
             self._as_delivered(self._plane_counts + noise, out)
         floats = self.dtype.kind == "f"

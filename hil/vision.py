@@ -37,7 +37,7 @@ class Detections:
     nir_b_m: np.ndarray
     deliver_us: np.ndarray  # when the host has the frame's detections
 
-    def wrapped_encoder(self, idx) -> np.ndarray:
+    def wrapped_encoder(self, idx: np.ndarray) -> np.ndarray:
         return wrap_int32(self.encoder[idx])
 
 

@@ -65,8 +65,8 @@ def run(args: argparse.Namespace) -> int:
             _write(out, records)
     _write(out, fuser.flush())
     if args.stats:
-        stats = fuser.stats.as_dict()
-        stats["segmentation"] = asdict(fuser.segmenter.stats)
+        stats: dict[str, object] = {**fuser.stats.as_dict(),
+                                    "segmentation": asdict(fuser.segmenter.stats)}
         print(json.dumps(stats), file=sys.stderr)
     if out is not sys.stdout:
         out.close()

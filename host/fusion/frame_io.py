@@ -334,7 +334,8 @@ def encoder_keys() -> tuple[Callable[[Any], int], Callable[[FrameItem], int]]:
 
     unwrap = EncoderUnwrapper()
     start = -(2 ** 62)
-    nir_at, frame_at = [start], [start, None]  # last key; frames: also the largest count seen
+    nir_at, frame_at = [start], [start]  # last key
+    frame_top: list[int | None] = [None]  # frames: the largest count seen
 
     def nir_key(obj: Any) -> int:
         enc = obj.get("encoder") if isinstance(obj, dict) else None
@@ -345,10 +346,10 @@ def encoder_keys() -> tuple[Callable[[Any], int], Callable[[FrameItem], int]]:
     def frame_key(item: FrameItem) -> int:
         if item.encoder is not None:
             k = unwrap(item.encoder)
-            top = frame_at[1]
+            top = frame_top[0]
             if top is None or k >= top:
                 frame_at[0] = k
-            frame_at[1] = k if top is None else max(top, k)
+            frame_top[0] = k if top is None else max(top, k)
         return frame_at[0]
 
     return nir_key, frame_key

@@ -244,16 +244,16 @@ class Fuser:
                 rec = self._fused(self._nir[i], self._dep[j], dist)
                 if rec is not None:
                     out.append((self._nir[i].encoder, rec))
-        for i in np.flatnonzero(n_ripe & ~paired_n):
-            done_n[i] = True
+        for ni in np.flatnonzero(n_ripe & ~paired_n):
+            done_n[ni] = True
             self.stats.nir_only += 1
-            rec = self._fused(self._nir[i], None, None)
+            rec = self._fused(self._nir[ni], None, None)
             if rec is not None:
-                out.append((self._nir[i].encoder, rec))
-        for j in np.flatnonzero(d_ripe & ~paired_d):
-            done_d[j] = True
+                out.append((self._nir[ni].encoder, rec))
+        for dj in np.flatnonzero(d_ripe & ~paired_d):
+            done_d[dj] = True
             self.stats.depth_only += 1
-            self.depth_only.append(self._dep[j])
+            self.depth_only.append(self._dep[dj])
         # nothing decided: remember the state, to skip matching again until something changes
         self._last_quiet = None if done_n.any() or done_d.any() else (
             len(ns), len(ds), n_ripe.tobytes(), n_late.tobytes(), d_ripe.tobytes(), d_late.tobytes())

@@ -5,6 +5,8 @@ library functions where it matters (block views instead of np.pad, word-wide boo
 """
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 from skimage.segmentation import watershed
 
@@ -147,7 +149,8 @@ def crop_spread(sl: tuple[slice, slice], m: np.ndarray) -> tuple[tuple[slice, sl
 
 def crop(sl: tuple[slice, slice], m: np.ndarray) -> tuple[tuple[slice, slice], np.ndarray]:
     """Shrink a slice (and its mask) to the mask's bounding box."""
-    ra, ca = m.any(axis=1), m.any(axis=0)
+    # (numpy's stubs type any(axis=...) as "bool or array"; with an axis of a 2-D mask it is a 1-D array)
+    ra, ca = cast(np.ndarray, m.any(axis=1)), cast(np.ndarray, m.any(axis=0))
     r0, r1 = int(ra.argmax()), len(ra) - int(ra[::-1].argmax())
     c0, c1 = int(ca.argmax()), len(ca) - int(ca[::-1].argmax())
     return ((slice(sl[0].start + r0, sl[0].start + r1), slice(sl[1].start + c0, sl[1].start + c1)),

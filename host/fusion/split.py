@@ -159,7 +159,7 @@ class BlobSplitter:
         markers = np.zeros(zmin.shape, dtype=np.int32)
         for j, (r, c) in enumerate(peaks, start=1):  # (2x2-block positions)
             markers[r // 2, c // 2] = j
-        wq = flood(-zmin, markers, mq).astype(np.uint8 if len(peaks) < 256 else np.int32)
+        wq: np.ndarray = flood(-zmin, markers, mq).astype(np.uint8 if len(peaks) < 256 else np.int32)
         # each label is 4-connected to its peak by construction; the refinement below moves
         # pixels at most one block: a label's pixels lie in its blocks' box grown by a block
         rows, cols = m.shape
