@@ -5,7 +5,7 @@ HIL drives, and load it with fmpy's `FMU2Slave`.
 
 Cache: `$FLEXSORT_CACHE_DIR`, else `$XDG_CACHE_HOME/flexsort`, else `~/.cache/flexsort`; under it
 `fmu/<model>-<hash of the FMU's files>/`, so an edited source builds anew. A bad path, a file that is
-no FMU, or a missing variable is a `ConfigError` naming plant.fmu_path; a failed build a `UsageError`.
+no FMU, or a missing variable is a `ConfigError` naming plant.fmu_path; a failed build or instantiation a `Failure` (exit 1; no cmake: a `UsageError`).
 """
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ import sys
 import tempfile
 import zipfile
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,7 +29,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
 from fmpy.logging import addLoggerProxy
 from fmpy.model_description import ModelDescription
 
-from foundation.errors import UsageError
+from foundation.errors import Failure, UsageError
 from foundation.errors import ConfigError
 from foundation.config import Config
 
@@ -75,7 +76,7 @@ class PlantFmu:
         addLoggerProxy(ctypes.byref(cb))
         self.callbacks = cb
 
-    def _log(self, env, instance: bytes, status: int, category: bytes, message: bytes) -> None:
+    def _log(self, env: object, instance: bytes, status: int, category: bytes, message: bytes) -> None:
         self.messages.append(message.decode("utf-8", "replace") if message else "")
 
     def failed(self, what: object) -> str:
@@ -102,7 +103,7 @@ class PlantFmu:
             if c is None:
                 if self.components:
                     break  # as many as it gives
-                raise UsageError(self.failed("fmi2Instantiate failed"))
+                raise Failure(self.failed("fmi2Instantiate failed"))
             self.components.append(c)
         return self.components
 
@@ -178,13 +179,20 @@ def _open(src: Path, name: str, digest: str) -> PlantFmu:
     if not _binary(unzipdir, md).is_file():
         if not md.buildConfigurations:
             raise ConfigError(f"{KEY}: {name}: no binary for {fmpy.platform} and no sources to build one")
+        extracted = unzipdir
+
+        def copy_extracted_and_build(d: Path) -> None:
+            shutil.copytree(extracted, d, dirs_exist_ok=True)
+            _build(d, name)
+
+        def copy_sources_and_build(d: Path) -> None:
+            shutil.copytree(src, d, dirs_exist_ok=True, ignore=shutil.ignore_patterns("binaries", "__pycache__"))
+            _build(d, name)
+
         if src.is_file():  # an extracted copy in the cache: build there
-            unzipdir = _cached(src, digest + "-built", lambda d: (shutil.copytree(unzipdir, d, dirs_exist_ok=True),
-                                                                   _build(d, name)))
+            unzipdir = _cached(src, digest + "-built", copy_extracted_and_build)
         else:
-            unzipdir = _cached(src, digest, lambda d: (shutil.copytree(src, d, dirs_exist_ok=True,
-                                                                       ignore=shutil.ignore_patterns("binaries", "__pycache__")),
-                                                       _build(d, name)))
+            unzipdir = _cached(src, digest, copy_sources_and_build)
     try:
         slave = FMU2Slave(guid=md.guid, unzipDirectory=str(unzipdir),
                           modelIdentifier=md.coSimulation.modelIdentifier, instanceName="piece")
@@ -199,7 +207,7 @@ def _open(src: Path, name: str, digest: str) -> PlantFmu:
     return fmu
 
 
-def _cached(src: Path, digest: str, make) -> Path:
+def _cached(src: Path, digest: str, make: Callable[[Path], None]) -> Path:
     """cache/fmu/<stem>-<digest>: made once by `make(folder)` in a scratch folder, then renamed into
     place (two processes building at once: the first rename wins, the other's copy is dropped)."""
     root = cache_root() / "fmu"
@@ -237,7 +245,7 @@ def _build(unzipdir: Path, name: str) -> None:
     if done.returncode != 0:
         keep = cache_root() / "fmu" / "last-failed-build.log"
         shutil.copyfile(log, keep)
-        raise UsageError(f"{what} failed: {_first_error(done.stderr + chr(10) + done.stdout)} (log: {keep})")
+        raise Failure(f"{what} failed: {_first_error(done.stderr + chr(10) + done.stdout)} (log: {keep})")
 
 
 def _first_error(text: str) -> str:

@@ -19,7 +19,7 @@ from fmpy.fmi1 import FMICallException
 from hil.fmu_load import INPUTS, OUTPUTS, PARAMETERS, load
 from hil.plant_jets import G, Array, Flight, axis_crossing, drag_factor, jet_force, jets, landed_x
 from hil.valves import Blows
-from foundation.errors import UsageError
+from foundation.errors import Failure
 from foundation.config import Config
 
 POOL = 256  # pieces in the air at once (numpy rounds over this many)
@@ -53,11 +53,11 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
     vr_in = (ctypes.c_uint * 2)(*[fmu.vr[k] for k in INPUTS])
     vr_out = (ctypes.c_uint * 4)(*[fmu.vr[k] for k in OUTPUTS])
     par = (ctypes.c_double * len(names))()
-    par_np = np.frombuffer(par)
+    par_np = np.ctypeslib.as_array(par)
     inp = (ctypes.c_double * (2 * P))()
-    inp_np = np.frombuffer(inp).reshape(P, 2)
+    inp_np = np.ctypeslib.as_array(inp).reshape(P, 2)
     out = (ctypes.c_double * (4 * P))()
-    out_np = np.frombuffer(out).reshape(P, 4)  # the FMU's outputs are the state: x, z, vx, vz
+    out_np = np.ctypeslib.as_array(out).reshape(P, 4)  # the FMU's outputs are the state: x, z, vx, vz
     dp = ctypes.POINTER(ctypes.c_double)
     in_ref = [ctypes.cast(ctypes.addressof(inp) + 16 * k, dp) for k in range(P)]
     out_ref = [ctypes.cast(ctypes.addressof(out) + 32 * k, dp) for k in range(P)]
@@ -136,6 +136,6 @@ def fly(cfg: Config, t_edge_us: np.ndarray, v_leave: np.ndarray, lane: np.ndarra
             tau[live] = t_new
             piece[live[down | stuck]] = -1
     except FMICallException as e:
-        raise UsageError(fmu.failed(e)) from None
+        raise Failure(fmu.failed(e)) from None
     paths = {i: tuple(np.array(v) for v in tr) for i, tr in traced.items()}
     return Flight(landing, np.hypot(dvx, dvz), jet_x, jt.counts, paths, axis_x)

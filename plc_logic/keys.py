@@ -33,6 +33,7 @@ class Plc:
     timeout_s: float = key(1.0, "timeout of one protocol request (s)", positive)
     poll_s: float = key(0.01, "fire-log polling period of `plc download --wait` and `serve` (s)", positive)
     simulate_encoder: bool = key(False, "the program of `plc export --lang openplc` advances its own encoder at belt.speed_mps·encoder.pulses_per_m from its clock instead of reading %IW0/%IW1 (running without hardware)")
+    client_idle_s: float = key(60.0, "`plc emulate` closes a client connection that sent nothing for this long (s; a host polls or beats far more often)", positive)
 
 
 @validator
