@@ -1,4 +1,4 @@
-"""The one definition of the PLC data block (DESIGN §4): every field, its S7 type, byte offset and
+"""The one definition of the PLC data block (README "PLC"): every field, its S7 type, byte offset and
 owner. The SCL/ST sources (plc_logic.generate), the byte codec (plc_logic.codec), the reference
 function block and the host's transports are all derived from `Layout`.
 

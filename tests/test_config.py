@@ -10,7 +10,7 @@ from tests.support.flexsort_cli import ROOT, assert_user_error, flexsort, flexso
 from foundation.errors import ConfigError
 from foundation.config import DEFAULT_CONFIG, load_config, schema
 
-DESIGN_KEYS = {
+SHIPPED_KEYS = {
     "belt": ["speed_mps", "lanes"],
     "encoder": ["pulses_per_m"],
     "geometry": ["camera_to_discharge_m", "nozzle_axis_below_belt_m", "nozzle_length_m",
@@ -25,7 +25,7 @@ DESIGN_KEYS = {
 def test_line_toml_ships_every_design_key_with_its_default():
     data = tomllib.loads(DEFAULT_CONFIG.read_text())
     cfg = load_config()
-    for section, names in DESIGN_KEYS.items():
+    for section, names in SHIPPED_KEYS.items():
         for name in names:
             if name == "angle_deg":
                 assert name not in data["nozzles"]  # unset: eq. (4) applies
