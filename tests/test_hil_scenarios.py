@@ -116,3 +116,34 @@ def test_commissioning_loop_through_the_cli(tmp_path):
     new = json.loads(flexsort("plan", "--config", line, stdin=det).stdout)
     old = json.loads(flexsort("plan", "--config", scenario, stdin=det).stdout)
     assert abs(new["fire_pulse"] - old["fire_pulse"]) > 100  # > 1 cm of belt
+
+
+def _nir_only_gangue(report) -> tuple[int, int]:
+    """(gangue planned from NIR alone, all gangue) of a `--report` DIR's pieces.csv."""
+    rows = (report / "pieces.csv").read_text().splitlines()
+    head = rows[0].split(",")
+    cls, src = head.index("class"), head.index("plan_from")
+    gangue = [r.split(",") for r in rows[1:] if r.split(",")[cls] == "gangue"]
+    return sum(g[src] == "fused nir-only" for g in gangue), len(gangue)
+
+
+def test_slow_nir_needs_the_wait_of_readme(tmp_path):
+    """README "A slow NIR camera": at 2.3 m/s with a 150 ms NIR the default fusion.nir_wait_m gives
+    up depth pieces before their NIR detection comes (nir-only plans); the README's wait keeps them."""
+    line = tmp_path / "line.toml"
+    scenario = REPO_CONFIG / "scenarios" / "belt-2.2.toml"
+    line.write_text(f'include = "{scenario}"\n[sim]\nduration_s = 40\n[belt]\nspeed_mps = 2.3\n'
+                    '[vision]\nlatency_s = 0.15\n')
+    cfg = load_config(line)
+    v = cfg.vision
+    wait = cfg.belt.speed_mps * (v.latency_s - v.depth_latency_s + 2 * v.latency_jitter_s + v.frame_s)
+    counts = {}
+    for name, extra in (("default", ()), ("wait", ("--set", f"fusion.nir_wait_m={wait:.4f}"))):
+        out = tmp_path / name
+        proc = flexsort("hil", "run", line, "--report", out, "--no-progress", *extra)
+        assert proc.returncode == 0, proc.stderr
+        counts[name] = _nir_only_gangue(out)
+    (alone, gangue), (alone_w, gangue_w) = counts["default"], counts["wait"]
+    assert gangue == gangue_w > 50
+    assert alone >= 0.04 * gangue  # the default wait is too short for this NIR
+    assert alone_w <= 0.02 * gangue and alone_w < alone / 3
