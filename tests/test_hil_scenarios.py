@@ -127,9 +127,10 @@ def _nir_only_gangue(report) -> tuple[int, int]:
     return sum(g[src] == "fused nir-only" for g in gangue), len(gangue)
 
 
-def test_slow_nir_needs_the_wait_of_readme(tmp_path):
-    """README "A slow NIR camera": at 2.3 m/s with a 150 ms NIR the default fusion.nir_wait_m gives
-    up depth pieces before their NIR detection comes (nir-only plans); the README's wait keeps them."""
+def test_slow_nir_is_followed_by_the_fuser(tmp_path):
+    """README "A slow NIR camera": at 2.3 m/s with a 150 ms NIR the default fusion.nir_wait_m is
+    too short, but the fuser lengthens its wait to the lag it sees: about as few nir-only plans as
+    with the README's wait set by hand (only the first pieces, before the lag is known, may miss)."""
     line = tmp_path / "line.toml"
     scenario = REPO_CONFIG / "scenarios" / "belt-2.2.toml"
     line.write_text(f'include = "{scenario}"\n[sim]\nduration_s = 40\n[belt]\nspeed_mps = 2.3\n'
@@ -145,5 +146,6 @@ def test_slow_nir_needs_the_wait_of_readme(tmp_path):
         counts[name] = _nir_only_gangue(out)
     (alone, gangue), (alone_w, gangue_w) = counts["default"], counts["wait"]
     assert gangue == gangue_w > 50
-    assert alone >= 0.04 * gangue  # the default wait is too short for this NIR
-    assert alone_w <= 0.02 * gangue and alone_w < alone / 3
+    assert cfg.fusion.nir_wait_m < wait  # the configured wait alone would give depth pieces up
+    assert alone_w <= 0.02 * gangue
+    assert alone <= 0.02 * gangue + 2

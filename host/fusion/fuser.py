@@ -14,7 +14,12 @@ downstream of the NIR view line). Bad input never raises: it is reported through
 When is a detection decided? A NIR detection once the depth camera has finished every piece
 within the gate of it (or, whatever happens, once its centre passes `fusion.decide_by_m`);
 a depth piece once every NIR detection that could match it must have arrived (its centre is
-`fusion.nir_wait_m` + gate past the NIR line, by the latest encoder count seen).
+the NIR wait + gate past the NIR line, by the latest encoder count seen). The NIR wait is
+`fusion.nir_wait_m`, or longer while the NIR camera is seen to lag more: each NIR detection's
+lag (how far past the NIR line its piece was, by the latest count, when it came) is kept for the
+last `LAG_WINDOW` detections, and the wait is at least their largest + `LAG_MARGIN_M`, at most
+`fusion.decide_by_m` − gate. So a slow NIR camera's gangue still meet their depth pieces instead
+of being planned NIR-only, and the wait falls back once a stall has passed.
 """
 from __future__ import annotations
 
@@ -34,6 +39,9 @@ from host.fusion.pinhole import PinholeView
 from host.fusion.nir import NirDetection, NirError, NirHeartbeat, NirParser
 
 log = logging.getLogger("flexsort.fusion")
+
+LAG_WINDOW = 64  # NIR detections whose lag sets the wait
+LAG_MARGIN_M = 0.02  # belt travel added to the largest lag seen (jitter between the two cameras)
 
 
 class EncoderUnwrapper:
@@ -89,7 +97,10 @@ class Fuser:
         self.ppm = cfg.encoder.pulses_per_m
         self.lanes, self.lane_width = cfg.belt.lanes, cfg.belt.lane_width_m
         self.gate, self.size_weight = f.gate_m, f.size_weight
-        self.nir_wait, self.decide_by = f.nir_wait_m, decide_by_m(cfg)
+        self.nir_wait_min, self.decide_by = f.nir_wait_m, decide_by_m(cfg)
+        self.nir_wait = self.nir_wait_min  # follows the NIR camera's lag (module docstring)
+        self._nir_wait_max = max(self.nir_wait_min, self.decide_by - self.gate)
+        self._lags: deque[float] = deque(maxlen=LAG_WINDOW)
         self.policy, self.emit_coal, self.h_ratio = f.policy, f.emit_coal, f.nir_only_h_ratio
         self.camera = DepthCamera.from_config(cfg)
         self.pinhole = PinholeView(self.camera) if self.camera.pinhole else None
@@ -134,6 +145,7 @@ class Fuser:
         else:
             self.stats.nir += 1
             n = _Nir(det, enc, enc / self.ppm - det.x_m)
+            self._follow_lag(n.s_m)
             self._nir.append(n)
             self._first_nir = min(self._first_nir, n.s_m)
         return self._decide()
@@ -165,6 +177,15 @@ class Fuser:
         self._first_dep = min([self._first_dep] + [p.s_m for p in pieces])
         self._advance(enc)
         return self._decide()
+
+    def _follow_lag(self, s_m: float) -> None:
+        """Lengthen (or, after a stall, shorten back) the NIR wait to the lag seen lately."""
+        assert self._clock is not None  # set by _advance before
+        self._lags.append(self._clock / self.ppm - s_m)
+        wait = min(max(self.nir_wait_min, max(self._lags) + LAG_MARGIN_M), self._nir_wait_max)
+        if wait != self.nir_wait:
+            self.nir_wait = wait
+            self._last_quiet = None  # what is ripe has changed
 
     def tick(self, encoder: int) -> list[dict]:
         """The belt has reached `encoder` (e.g. from the PLC): decide what is due."""

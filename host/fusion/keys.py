@@ -89,7 +89,7 @@ class Fusion:
     peak_spacing_m: float = key(0.03, "height peaks closer than half this are one piece's (m)", positive)
     gate_m: float = key(0.04, "largest centre distance at which a NIR detection and a depth piece can match (m)", positive)
     size_weight: float = key(0.25, "weight of the box-size difference (|Δa|+|Δb|) in the matching cost", non_negative)
-    nir_wait_m: float = key(0.15, "a NIR detection arrives at the latest when its piece's centre is this far past the NIR view line (m)", non_negative)
+    nir_wait_m: float = key(0.15, "a NIR detection arrives at the latest when its piece's centre is this far past the NIR view line (m); the fuser waits longer while it sees the NIR lag more (its last 64 detections' largest lag + 0.02 m, at most decide_by_m − gate_m)", non_negative)
     decide_by_m: float | None = key(None, "every detection is decided (fused or planned alone) at the latest when its centre is this far past the NIR "
         "view line (m); unset: material.max_size_m/2 + 0.05 m past the depth view's downstream edge (or past "
         "nir_wait_m + gate_m, if later), at most geometry.camera_to_discharge_m − 0.05 m", positive)
