@@ -10,6 +10,7 @@ error is a `ConfigError` with a one-line message naming the key (README, Configu
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
 import json
 import math
@@ -119,16 +120,11 @@ _TYPE_NAMES = {float: "a number", int: "an integer", bool: "true or false", str:
 TABLES = "[[]]"  # _read_toml's entry of the top-level arrays of tables, by name
 
 
+@functools.cache
 def _load_parts() -> None:
     """Import every module that declares sections (once); their decorators register them."""
-    if _LOADED:
-        return
     for ep in sorted(entry_points(group=ENTRY_POINTS), key=lambda e: e.name):
         importlib.import_module(ep.value)
-    _LOADED.append(True)
-
-
-_LOADED: list[bool] = []
 
 
 def _keys_of(cls: type) -> list[Key]:

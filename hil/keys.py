@@ -2,20 +2,13 @@
 [plant], [bins]. The planner never reads [plant], [valves] or [bins]: they are the truth."""
 from __future__ import annotations
 
-from collections.abc import Callable
 
 from foundation.errors import ConfigError
-from foundation.config import Config, fraction, key, non_negative, one_of, positive, section, validator
+from foundation.config import Config, between, fraction, key, non_negative, one_of, positive, section, validator
 from hil.fault_table import check_against, parse_faults
 
 STRATEGIES = ("nir-fixed", "depth-fixed", "flexible")
 
-
-def _int_range(lo: int, hi: int) -> Callable[[int], str | None]:
-    def check(v: int) -> str | None:
-        return None if lo <= v <= hi else f"must be within [{lo}, {hi}]"
-
-    return check
 
 
 def _below_one(v: float) -> str | None:
@@ -27,8 +20,8 @@ class Sim:
     """[sim]"""
 
     duration_s: float = key(60.0, "simulated time during which the feeder puts pieces on the belt (s); the run goes on until the last piece has landed", positive)
-    seed: int = key(1, "seed of every random draw of the run (same seed, same run)", _int_range(0, 2 ** 63 - 1))
-    encoder_start: int = key(0, "encoder count at t = 0 (signed 32-bit; set near 2147483647 to exercise the wrap)", _int_range(-2 ** 31, 2 ** 31 - 1))
+    seed: int = key(1, "seed of every random draw of the run (same seed, same run)", between(0, 2 ** 63 - 1))
+    encoder_start: int = key(0, "encoder count at t = 0 (signed 32-bit; set near 2147483647 to exercise the wrap)", between(-2 ** 31, 2 ** 31 - 1))
     every_scan: bool = key(False, "call the function block at every scan instead of only at the scans where something can change (a brute-force reference for the fast mode)")
     scan_phase_s: float = key(0.0, "time of the PLC's first scan after t = 0 (s), within one scan", non_negative)
     faults: tuple = key((), "faults injected into the run: the top-level array of tables [[faults]], each with kind, at_s, for_s and its kind's keys (README, HIL, Faults)", parse=parse_faults, table="faults")
@@ -92,7 +85,7 @@ class Network:
     jitter_s: float = key(0.0002, "the latency varies uniformly within ± this (s)", non_negative)
     loss: float = key(0.0, "probability that a request's segment is lost and resent after network.retransmit_s (TCP keeps the order)", _below_one)
     retransmit_s: float = key(0.2, "delay of a resend after a loss (TCP retransmission timeout) (s)", positive)
-    max_request_bytes: int = key(445, "largest write request (an S7 PDU of 480 bytes carries 445; Modbus 123 registers 246)", _int_range(32, 65535))
+    max_request_bytes: int = key(445, "largest write request (an S7 PDU of 480 bytes carries 445; Modbus 123 registers 246)", between(32, 65535))
 
 
 @section("valves")

@@ -2,17 +2,10 @@
 and how the host talks to the PLC."""
 from __future__ import annotations
 
-from collections.abc import Callable
 
 from foundation.errors import ConfigError
-from foundation.config import Config, key, positive, section, validator
+from foundation.config import Config, between, key, positive, section, validator
 
-
-def _between(lo: int, hi: int) -> Callable[[int], str | None]:
-    def check(v: int) -> str | None:
-        return None if lo <= v <= hi else f"must be within [{lo}, {hi}]"
-
-    return check
 
 
 @section("plc")
@@ -21,12 +14,12 @@ class Plc:
 
     scan_s: float = key(0.001, "PLC scan time of the function block (s)", positive)
     watchdog_s: float = key(0.5, "all valves off when the host heartbeat has not changed for this long (s)", positive)
-    ring_capacity: int = key(128, "plan ring entries in the data block (host writes, PLC takes)", _between(1, 4096))
-    fire_log_capacity: int = key(256, "fire-log records in the data block (a ring the PLC overwrites)", _between(1, 4096))
-    pending_capacity: int = key(128, "pending-table slots of the function block (taken entries waiting or blowing; kept in the data block)", _between(1, 1024))
+    ring_capacity: int = key(128, "plan ring entries in the data block (host writes, PLC takes)", between(1, 4096))
+    fire_log_capacity: int = key(256, "fire-log records in the data block (a ring the PLC overwrites)", between(1, 4096))
+    pending_capacity: int = key(128, "pending-table slots of the function block (taken entries waiting or blowing; kept in the data block)", between(1, 1024))
     late_tolerance_s: float = key(0.002, "an entry reached later than this plus one scan after its pulse is skipped as late, never fired (s of belt travel; the PLC compares ceil((late_tolerance_s + scan_s)·belt.speed_mps·encoder.pulses_per_m) pulses)", positive)
     max_duration_s: float = key(0.1, "the function block clamps every blow to this duration (s)", positive)
-    db_number: int = key(100, "S7 data-block number, when the s7:// URL has no db=", _between(1, 65535))
+    db_number: int = key(100, "S7 data-block number, when the s7:// URL has no db=", between(1, 65535))
     heartbeat_s: float = key(0.1, "host heartbeat period: the host bumps host_heartbeat at least this often (s)", positive)
     ring_full_timeout_s: float = key(2.0, "a download waits this long on a full plan ring, then fails with an error (s)", positive)
     reconnect_timeout_s: float = key(5.0, "the host retries a lost PLC connection this long before it gives up (s)", positive)
