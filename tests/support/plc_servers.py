@@ -10,6 +10,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from plc_logic.codec import Codec
+from plc_logic.gate import tpkt_frame
 from plc_logic.layout import PLC, Layout
 
 PATTERN = 0xA5  # PLC-owned bytes (other than identity) hold this, so a host write shows
@@ -119,31 +120,14 @@ class CuttingRelay:
             cut_at, self.cut_at = self.cut_at, None
             threading.Thread(target=self._pump, args=(client, server, cut_at), daemon=True).start()
 
-    @staticmethod
-    def _frame(sock: socket.socket) -> bytes:
-        head = b""
-        while len(head) < 4:
-            chunk = sock.recv(4 - len(head))
-            if not chunk:
-                raise OSError("closed")
-            head += chunk
-        body = b""
-        need = struct.unpack(">H", head[2:4])[0] - 4
-        while len(body) < need:
-            chunk = sock.recv(need - len(body))
-            if not chunk:
-                raise OSError("closed")
-            body += chunk
-        return head + body
-
     def _pump(self, client: socket.socket, server: socket.socket, cut_at: int | None) -> None:
         n = 0
         try:
             while True:
-                request = self._frame(client)
+                request = tpkt_frame(client)
                 n += 1
                 server.sendall(request)
-                reply = self._frame(server)
+                reply = tpkt_frame(server)
                 if n == cut_at:
                     self.cuts += 1
                     break
@@ -167,14 +151,14 @@ class RawS7:
         self.sequence = 0
         cr = bytes([0x11, 0xE0, 0, 0, 0, 1, 0, 0xC0, 1, 0x0A, 0xC1, 2, 1, 0, 0xC2, 2, 1, 1])
         self.sock.sendall(struct.pack(">BBH", 3, 0, 4 + len(cr)) + cr)
-        CuttingRelay._frame(self.sock)  # the connection confirm
+        tpkt_frame(self.sock)  # the connection confirm
         self.job(bytes([0xF0, 0, 0, 1, 0, 1, 0x01, 0xE0]), b"")  # setup communication, PDU 480
 
     def job(self, params: bytes, data: bytes) -> bytes:
         self.sequence += 1
         pdu = struct.pack(">BBHHHH", 0x32, 1, 0, self.sequence, len(params), len(data)) + params + data
         self.sock.sendall(struct.pack(">BBH", 3, 0, 7 + len(pdu)) + b"\x02\xf0\x80" + pdu)
-        return CuttingRelay._frame(self.sock)[7:]
+        return tpkt_frame(self.sock)[7:]
 
     def write(self, db: int, items: list[tuple[int, bytes]]) -> list[int]:
         """One write var job of byte items (offset, data); the item return codes of the ack."""

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from plc_logic.gate import mbap_frame
+
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -102,22 +104,6 @@ class ModbusWrites:
             server = socket.create_connection(self.upstream)
             threading.Thread(target=self._pump, args=(client, server), daemon=True).start()
 
-    @staticmethod
-    def _frame(sock) -> bytes:
-        data = b""
-        while len(data) < 6:
-            chunk = sock.recv(6 - len(data))
-            if not chunk:
-                raise OSError("closed")
-            data += chunk
-        need = 6 + int.from_bytes(data[4:6], "big")
-        while len(data) < need:
-            chunk = sock.recv(need - len(data))
-            if not chunk:
-                raise OSError("closed")
-            data += chunk
-        return data
-
     def _note(self, pdu: bytes) -> None:
         fc = pdu[0]
         self.requests += 1
@@ -132,10 +118,10 @@ class ModbusWrites:
     def _pump(self, client, server) -> None:
         try:
             while True:
-                request = self._frame(client)
+                request = mbap_frame(client)
                 self._note(request[7:])
                 server.sendall(request)
-                client.sendall(self._frame(server))
+                client.sendall(mbap_frame(server))
         except OSError:
             pass
         finally:
